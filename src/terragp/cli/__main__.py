@@ -1,0 +1,5 @@
+import sys
+
+from terragp.cli import main
+
+sys.exit(main())
