@@ -1,0 +1,406 @@
+"""Configuration of bag processing: topics, frames, grid, labelling and motion settings.
+
+One :class:`Config` (nested frozen dataclasses) holds every knob that turns a robot's bag into a
+terragp log. It reads from and writes to YAML::
+
+    terragp config dump > my.yaml        # the defaults, commented by section
+    terragp traversability train --bag run.bag --config my.yaml --out model.npz
+
+:func:`load_config` is strict: an unknown key (a typo) or a value of the wrong type is an error
+that names the key, what was expected and the closest known key, never silently ignored.
+
+Frames follow REP 103/105: ``base_link`` x forward, y left, z up; poses in ``odom``; camera
+clouds usually in an optical frame (z forward, x right, y down). The camera extrinsic is
+``T_base_camera``: it maps points in the cloud's frame into ``base_link``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+__all__ = [
+    "TopicsConfig",
+    "JoyConfig",
+    "CameraConfig",
+    "TimingConfig",
+    "GridConfig",
+    "LabellingConfig",
+    "MotionConfig",
+    "Config",
+    "ConfigError",
+    "load_config",
+    "dump_config",
+    "config_from_dict",
+    "config_to_dict",
+    "default_camera_extrinsic",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration file or dict has an unknown key, a value of the wrong type or range."""
+
+
+def _mast_camera_rotation_xyzw(pitch_down_rad: float) -> tuple[float, float, float, float]:
+    """Quaternion ``(x, y, z, w)`` of an optical frame looking forward and ``pitch_down_rad`` down.
+
+    The optical frame has z forward, x right, y down; in ``base_link`` (x forward, y left, z up)
+    its axes are x_opt = -y_base, y_opt = -z_base, z_opt = +x_base before the pitch.
+    """
+    r_opt = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # columns: opt axes
+    c, s = math.cos(pitch_down_rad), math.sin(pitch_down_rad)
+    r_pitch = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])  # about +y: nose down
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(r_pitch @ r_opt).as_quat()  # (x, y, z, w)
+    if q[3] < 0:  # the same rotation; w >= 0 reads better
+        q = -q
+    return tuple(round(float(v), 9) for v in q)  # type: ignore[return-value]
+
+
+# A mast camera on a Grizzly-sized robot: 0.4 m ahead of base_link, 1.6 m up, looking forward and
+# 30 degrees down (seed 000's Bumblebee XB3 on a mast; values to replace with your robot's).
+_DEFAULT_CAMERA_TRANSLATION_M = (0.4, 0.0, 1.6)
+_DEFAULT_CAMERA_PITCH_DOWN_RAD = math.radians(30.0)
+
+
+@dataclass(frozen=True)
+class TopicsConfig:
+    """Topic names. ``imu`` or ``ground_truth`` may be ``None`` (null in YAML) when absent."""
+
+    clouds: str = "/camera/points"
+    odometry: str = "/odom"
+    imu: str | None = "/imu/data"
+    joy: str = "/joy"
+    cmd: str = "/cmd_vel"
+    ground_truth: str | None = "/ground_truth/odom"
+    tf_static: str = "/tf_static"
+
+
+@dataclass(frozen=True)
+class JoyConfig:
+    """The operator's "untraversable" button: index into ``sensor_msgs/Joy.buttons``.
+
+    Button meaning is per device (0 is "A" on an Xbox pad, "X"/cross on a PS4 pad); the rising
+    edge (released -> pressed) is the event.
+    """
+
+    button: int = 0
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Camera extrinsic ``T_base_camera`` (points in the cloud's frame -> ``base_link``).
+
+    Give ``translation_m`` and ``rotation_xyzw`` (ROS quaternion order), or a full 4x4
+    ``matrix`` (row-major nested lists), which then takes precedence. ``source`` chooses where
+    the extrinsic comes from: ``"config"`` (these values) or ``"tf_static"`` (the bag's
+    ``/tf_static`` transform from ``base_frame`` to the clouds' frame; an error if absent).
+    A cloud already in ``base_frame`` gets the identity either way.
+    """
+
+    translation_m: tuple[float, float, float] = _DEFAULT_CAMERA_TRANSLATION_M
+    rotation_xyzw: tuple[float, float, float, float] = field(
+        default_factory=lambda: _mast_camera_rotation_xyzw(_DEFAULT_CAMERA_PITCH_DOWN_RAD)
+    )
+    matrix: tuple[tuple[float, ...], ...] | None = None
+    source: Literal["config", "tf_static"] = "config"
+    base_frame: str = "base_link"
+
+    def extrinsic(self) -> np.ndarray:
+        """Return ``T_base_camera`` as a (4, 4) float64 homogeneous transform."""
+        if self.matrix is not None:
+            return np.asarray(self.matrix, dtype=float).reshape(4, 4).copy()
+        from scipy.spatial.transform import Rotation
+
+        t = np.eye(4)
+        t[:3, :3] = Rotation.from_quat(np.asarray(self.rotation_xyzw, dtype=float)).as_matrix()
+        t[:3, 3] = self.translation_m
+        return t
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    """Time handling.
+
+    ``odometry_tolerance_s``: a cloud needs an odometry sample within this time of its stamp.
+    ``skip_clouds_without_odometry``: drop such clouds instead of failing.
+    ``skip_empty_clouds``: drop clouds with no finite point instead of failing.
+    ``use_header_stamps``: stamp messages by ``header.stamp`` (falling back to the bag's receive
+    time when the header stamp is zero); ``False`` uses the receive time always.
+    """
+
+    odometry_tolerance_s: float = 0.1
+    skip_clouds_without_odometry: bool = False
+    skip_empty_clouds: bool = False
+    use_header_stamps: bool = True
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """Terrain patch: ``cells`` x ``cells`` cells of ``cell_size_m`` centred on a pose (seed 000:
+    5 x 5 cells of 0.25 m, a 1.25 m patch). ``min_points_per_cell``: density threshold."""
+
+    cells: int = 5
+    cell_size_m: float = 0.25
+    min_points_per_cell: int = 3
+
+
+@dataclass(frozen=True)
+class LabellingConfig:
+    """Labels from a demonstration (seed 000, Fig. 5).
+
+    Poses driven over are traversable. At a button press, ``ahead_count`` poses are added in
+    front of the robot, the first ``ahead_start_m`` ahead and then every ``ahead_spacing_m``,
+    and labelled untraversable. ``traversed_spacing_m``: spacing of the traversable poses taken
+    along the driven path.
+    """
+
+    ahead_count: int = 4
+    ahead_spacing_m: float = 0.25
+    ahead_start_m: float = 1.0
+    traversed_spacing_m: float = 0.15
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """Motion drives (seed 001). ``command_type``: ``"auto"`` accepts ``geometry_msgs/Twist``
+    and ``TwistStamped`` on ``topics.cmd``; naming one refuses the other."""
+
+    track_width_m: float = 0.8
+    command_type: Literal["auto", "Twist", "TwistStamped"] = "auto"
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything that turns a bag into terragp logs, grids and labels."""
+
+    topics: TopicsConfig = field(default_factory=TopicsConfig)
+    joy: JoyConfig = field(default_factory=JoyConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
+    grid: GridConfig = field(default_factory=GridConfig)
+    labelling: LabellingConfig = field(default_factory=LabellingConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+
+def default_camera_extrinsic() -> np.ndarray:
+    """The default ``T_base_camera`` (4, 4): a mast camera 1.6 m up, looking 30 degrees down."""
+    return CameraConfig().extrinsic()
+
+
+# --------------------------------------------------------------------------- validation
+
+def _validate(cfg: Config) -> None:
+    def positive(name: str, value: float) -> None:
+        if not value > 0:
+            raise ConfigError(f"{name} must be > 0, got {value!r}")
+
+    if cfg.joy.button < 0:
+        raise ConfigError(f"joy.button must be a button index >= 0, got {cfg.joy.button}")
+    positive("timing.odometry_tolerance_s", cfg.timing.odometry_tolerance_s)
+    positive("grid.cells", cfg.grid.cells)
+    positive("grid.cell_size_m", cfg.grid.cell_size_m)
+    if cfg.grid.min_points_per_cell < 0:
+        raise ConfigError(f"grid.min_points_per_cell must be >= 0, got {cfg.grid.min_points_per_cell}")
+    if cfg.labelling.ahead_count < 0:
+        raise ConfigError(f"labelling.ahead_count must be >= 0, got {cfg.labelling.ahead_count}")
+    positive("labelling.ahead_spacing_m", cfg.labelling.ahead_spacing_m)
+    if cfg.labelling.ahead_start_m < 0:
+        raise ConfigError(f"labelling.ahead_start_m must be >= 0, got {cfg.labelling.ahead_start_m}")
+    positive("labelling.traversed_spacing_m", cfg.labelling.traversed_spacing_m)
+    positive("motion.track_width_m", cfg.motion.track_width_m)
+    cam = cfg.camera
+    if cam.matrix is not None:
+        m = np.asarray(cam.matrix, dtype=float)
+        if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+            raise ConfigError(f"camera.matrix must be a finite 4x4 nested list, got shape {m.shape}")
+        if not np.allclose(m[3], [0, 0, 0, 1]):
+            raise ConfigError("camera.matrix's last row must be [0, 0, 0, 1] (a rigid transform)")
+        rot = m[:3, :3]
+        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+            raise ConfigError("camera.matrix's upper-left 3x3 block must be a rotation matrix")
+    else:
+        q = np.asarray(cam.rotation_xyzw, dtype=float)
+        if not abs(np.linalg.norm(q) - 1.0) < 1e-3:
+            raise ConfigError(
+                f"camera.rotation_xyzw must be a unit quaternion (x, y, z, w), got norm "
+                f"{np.linalg.norm(q):.4f}"
+            )
+    for name in ("clouds", "odometry", "joy", "cmd", "tf_static"):
+        if not getattr(cfg.topics, name):
+            raise ConfigError(f"topics.{name} must be a topic name such as '/{name}', got empty")
+
+
+# --------------------------------------------------------------------------- dict <-> dataclass
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _coerce(value: Any, tp: Any, key: str) -> Any:
+    """Check ``value`` against the annotation ``tp`` and convert it (lists -> tuples)."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, key)
+            except ConfigError as err:
+                errors.append(str(err))
+        raise ConfigError(errors[-1] if errors else f"{key}: unexpected value {value!r}")
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"{key} must be one of {', '.join(map(repr, args))}, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} must be a list, got {type(value).__name__} {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{key} must be a list of {len(args)} values, got {len(value)}")
+        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key} must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        return _from_dict(tp, value, key)
+    raise ConfigError(f"{key}: unsupported type {_type_name(tp)}")  # pragma: no cover
+
+
+def _from_dict(cls: Any, data: Any, prefix: str) -> Any:
+    where = prefix or "the configuration"
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a mapping of keys to values, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in data.items():
+        full = f"{prefix}.{key}" if prefix else str(key)
+        if key not in fields:
+            close = difflib.get_close_matches(str(key), sorted(fields), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(
+                f"unknown key {full!r}{hint} (known keys in {where}: {', '.join(sorted(fields))})"
+            )
+        kwargs[key] = _coerce(value, hints[key], full)
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as err:  # pragma: no cover - defensive
+        raise ConfigError(f"{where}: {err}") from err
+
+
+def config_from_dict(data: dict[str, Any] | None) -> Config:
+    """Build a :class:`Config` from a (possibly partial) nested dict; missing keys take defaults.
+
+    Raises
+    ------
+    ConfigError
+        Unknown key, wrong type or out-of-range value.
+    """
+    return _from_dict(Config, data, "")
+
+
+def config_to_dict(cfg: Config) -> dict[str, Any]:
+    """Nested plain dict (lists, not tuples) of ``cfg``, ready for YAML or JSON."""
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, tuple):
+            return [plain(x) for x in v]
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return v
+
+    return plain(dataclasses.asdict(cfg))
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load a YAML configuration; ``None`` gives the defaults.
+
+    A partial file is fine: keys not given keep their defaults.
+
+    Raises
+    ------
+    ConfigError
+        Unknown key, wrong type, out-of-range value, or YAML that does not parse.
+    FileNotFoundError
+        ``path`` does not exist.
+    """
+    if path is None:
+        return Config()
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"config file {p} not found; write one with `terragp config dump > {p.name}`")
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{p}: not valid YAML: {err}") from err
+    try:
+        return config_from_dict(data)
+    except ConfigError as err:
+        raise ConfigError(f"{p}: {err}") from err
+
+
+_SECTION_COMMENTS = {
+    "topics": "Topic names in your bag (`terragp bag inspect BAG` lists them); null = absent.",
+    "joy": "Index of the joystick button that marks untraversable terrain (rising edge).",
+    "camera": "T_base_camera: cloud frame -> base_link. Optical frames: z forward, x right, "
+    "y down. source: config | tf_static.",
+    "timing": "Odometry must lie within odometry_tolerance_s of each cloud stamp.",
+    "grid": "Terrain patch: cells x cells of cell_size_m (seed 000: 5 x 5 of 0.25 m).",
+    "labelling": "Untraversable poses added ahead of the robot at each button press.",
+    "motion": "Drives: track width for twist -> side commands; command_type auto|Twist|TwistStamped.",
+}
+
+
+def dump_config(cfg: Config | None = None) -> str:
+    """YAML text of ``cfg`` (defaults if ``None``), one commented section per dataclass.
+
+    ``load_config`` of the text gives back an equal :class:`Config`.
+    """
+    import yaml
+
+    cfg = Config() if cfg is None else cfg
+    parts = ["# terragp configuration (load with --config FILE; omitted keys keep defaults)"]
+    for name, section in config_to_dict(cfg).items():
+        parts.append(f"\n# {_SECTION_COMMENTS.get(name, name)}")
+        parts.append(
+            yaml.safe_dump({name: section}, sort_keys=False, default_flow_style=False).rstrip()
+        )
+    return "\n".join(parts) + "\n"

@@ -1,0 +1,55 @@
+"""terragp's I/O boundary: ROS bags (ROS 1, ROS 2 sqlite3 and MCAP), point-cloud files and safe
+model files.
+
+Readers turn files into the neutral logs of :mod:`terragp.logs`; writers turn logs, maps and
+predictions into files other tools open (RViz, Foxglove, Nav2). ``rosbags`` is imported only when
+a bag is read or written (``pip install "terragp[ros]"``). See ``docs/io.md``.
+"""
+
+from terragp.io.bag_read import (
+    BagReport,
+    RoleReport,
+    TopicSummary,
+    inspect_bag,
+    open_bag,
+    read_demonstration_log,
+    read_drive_log,
+)
+from terragp.io.bag_write import (
+    GRIDMAP_TOPIC,
+    MAP_TOPIC,
+    PATH_TOPIC,
+    PREDICTED_PATH_TOPIC,
+    PREDICTED_POSE_TOPIC,
+    grid_to_gridmap_layer,
+    occupancy_from_traversability,
+    write_demonstration_log,
+    write_drive_log,
+    write_map_bag,
+    write_path_bag,
+)
+from terragp.io.ros_msgs import RosbagsNotInstalledError
+
+__all__ = [
+    # bags: reading
+    "open_bag",
+    "read_demonstration_log",
+    "read_drive_log",
+    "inspect_bag",
+    "BagReport",
+    "TopicSummary",
+    "RoleReport",
+    # bags: writing
+    "write_demonstration_log",
+    "write_drive_log",
+    "write_map_bag",
+    "write_path_bag",
+    "occupancy_from_traversability",
+    "grid_to_gridmap_layer",
+    "MAP_TOPIC",
+    "GRIDMAP_TOPIC",
+    "PATH_TOPIC",
+    "PREDICTED_PATH_TOPIC",
+    "PREDICTED_POSE_TOPIC",
+    "RosbagsNotInstalledError",
+]
