@@ -1,0 +1,40 @@
+"""terragp's Gaussian-process core, following Rasmussen & Williams (2006).
+
+Cut by role: :mod:`~terragp.gp.kernels`, :mod:`~terragp.gp.means`,
+:mod:`~terragp.gp.likelihoods`, :mod:`~terragp.gp.inference` (exact, Laplace binary and
+multi-class), estimators in :mod:`~terragp.gp.models`, numerics in ``_linalg``.
+"""
+
+from terragp.gp.kernels import (
+    ConstantKernel,
+    DotProduct,
+    Kernel,
+    Product,
+    SquaredExponential,
+    Sum,
+    WhiteKernel,
+    berczi_kernel,
+)
+from terragp.gp.likelihoods import Gaussian, Logistic, Probit
+from terragp.gp.means import ConstantMean, LogMean, Mean, ZeroMean
+from terragp.gp.models import GPClassifier, GPRegressor
+
+__all__ = [
+    "GPClassifier",
+    "GPRegressor",
+    "Kernel",
+    "ConstantKernel",
+    "SquaredExponential",
+    "DotProduct",
+    "WhiteKernel",
+    "Sum",
+    "Product",
+    "berczi_kernel",
+    "Mean",
+    "ZeroMean",
+    "ConstantMean",
+    "LogMean",
+    "Logistic",
+    "Probit",
+    "Gaussian",
+]

@@ -1,0 +1,147 @@
+"""The one home for terragp's dense linear algebra and numerical safety.
+
+Every factorisation in the GP core goes through :func:`cholesky`, which adds a bounded jitter to
+the diagonal when a matrix is numerically not positive definite and reports it (a
+:class:`~terragp.errors.JitterWarning` and the returned jitter), or raises
+:class:`~terragp.errors.NotPositiveDefiniteError` past the bound. Solves use the triangular factor
+(``solve_triangular`` / ``cho_solve``); no explicit inverse appears on a solve path. The one place
+an inverse is formed (:func:`cho_inverse`) is the trace term of the Laplace LML gradient
+(RW Alg. 5.1, line 6, ``R``), where scikit-learn and GPML form it too.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from scipy.linalg import lapack, solve_triangular
+
+from terragp.errors import JitterWarning, NotPositiveDefiniteError
+
+__all__ = [
+    "cholesky",
+    "cho_solve",
+    "cho_inverse",
+    "solve_lower",
+    "solve_upper",
+    "logdet_from_cholesky",
+    "JITTER_START",
+    "JITTER_MAX",
+]
+
+#: First jitter tried, relative to the mean diagonal (scaled by the dtype's resolution).
+JITTER_START = 1e-10
+#: Largest jitter allowed, relative to the mean diagonal.
+JITTER_MAX = 1e-4
+
+
+def cholesky(
+    A: np.ndarray, *, overwrite: bool = False, max_jitter: float = JITTER_MAX, what: str = "matrix"
+) -> tuple[np.ndarray, float]:
+    """Lower Cholesky factor of the symmetric positive-definite ``A`` with a bounded jitter.
+
+    On failure the diagonal gets a jitter ``eps * mean(diag A)``, ``eps`` growing tenfold from
+    :data:`JITTER_START` up to ``max_jitter``; the jitter used is returned and reported with a
+    :class:`~terragp.errors.JitterWarning`.
+
+    Parameters
+    ----------
+    A : ndarray (N, N)
+        Symmetric; only its lower triangle is read.
+    overwrite : bool
+        Let LAPACK factorise ``A`` in place (saves one N x N matrix). ``A`` is garbage afterwards.
+    max_jitter : float
+        Largest jitter relative to the mean diagonal before giving up.
+    what : str
+        Name of the matrix in warnings and errors.
+
+    Returns
+    -------
+    L : ndarray (N, N)
+        Lower triangular (strict upper triangle zero), ``L @ L.T == A + jitter * I``.
+    jitter : float
+        Absolute jitter added to the diagonal (0.0 if none was needed).
+
+    Raises
+    ------
+    NotPositiveDefiniteError
+        If the factorisation fails even with the largest jitter.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ValueError(f"{what} must be square, got shape {A.shape}")
+    n = A.shape[0]
+    if n == 0:
+        return np.zeros((0, 0)), 0.0
+    if not np.all(np.isfinite(np.diagonal(A))):
+        raise NotPositiveDefiniteError(f"{what} has non-finite values on its diagonal")
+    diag = np.array(np.diagonal(A))
+    scale = float(np.mean(np.abs(diag))) or 1.0
+    # A C-ordered symmetric matrix is its own transpose: factorise the F-ordered view in place.
+    if overwrite and A.flags.c_contiguous:
+        work = A.T
+    elif overwrite and A.flags.f_contiguous:
+        work = A
+    else:
+        work = np.array(A, order="F", copy=True)
+    jitter = 0.0
+    eps = JITTER_START
+    while True:
+        L, info = lapack.dpotrf(work, lower=1, overwrite_a=1, clean=1)
+        if info == 0:
+            if jitter > 0.0:
+                warnings.warn(
+                    f"{what} was not numerically positive definite; added jitter {jitter:.3g} "
+                    f"({jitter / scale:.1e} of its mean diagonal) to the diagonal",
+                    JitterWarning,
+                    stacklevel=2,
+                )
+            return L, jitter
+        if info < 0:  # pragma: no cover - a bug, not a user error
+            raise RuntimeError(f"dpotrf: argument {-info} invalid")
+        if eps > max_jitter:
+            raise NotPositiveDefiniteError(
+                f"{what} ({n} x {n}) is not positive definite even with a jitter of "
+                f"{max_jitter:.0e} times its mean diagonal. The kernel hyperparameters may be "
+                "degenerate (duplicate inputs and no noise, a vanishing length scale) or the "
+                "inputs badly scaled: add a WhiteKernel or noise term, or rescale the inputs"
+            )
+        # dpotrf overwrote part of the lower triangle; the strict upper one is intact.
+        upper = np.triu(L, 1)
+        work = upper + upper.T
+        work = np.asfortranarray(work)
+        jitter = eps * scale
+        work[np.diag_indices(n)] = diag + jitter
+        eps *= 10.0
+
+
+def solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solve ``L X = B`` for lower-triangular ``L``."""
+    return solve_triangular(L, B, lower=True, check_finite=False)
+
+
+def solve_upper(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solve ``L.T X = B`` for lower-triangular ``L``."""
+    return solve_triangular(L, B, lower=True, trans="T", check_finite=False)
+
+
+def cho_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solve ``(L L^T) X = B`` (RW notation ``L^T \\ (L \\ B)``)."""
+    return solve_upper(L, solve_lower(L, B))
+
+
+def cho_inverse(L: np.ndarray) -> np.ndarray:
+    """``(L L^T)^{-1}`` from its lower factor (LAPACK ``dpotri``), for trace terms only."""
+    Lf = np.asfortranarray(L)
+    inv, info = lapack.dpotri(Lf, lower=1)
+    if info != 0:  # pragma: no cover
+        raise NotPositiveDefiniteError(f"dpotri failed with info={info}")
+    # dpotri fills only the lower triangle: mirror it.
+    inv = np.tril(inv)
+    inv += np.tril(inv, -1).T
+    return inv
+
+
+def logdet_from_cholesky(L: np.ndarray) -> float:
+    """``log |L L^T| = 2 sum log diag L``."""
+    return 2.0 * float(np.sum(np.log(np.diagonal(L))))

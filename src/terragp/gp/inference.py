@@ -1,0 +1,554 @@
+"""Inference: exact GP regression and the Laplace approximation (binary and multi-class).
+
+Pure functions over a precomputed kernel matrix ``K`` (N, N), a prior mean vector ``m`` and the
+targets; they return posterior dataclasses, log marginal likelihoods (LML) and LML gradients.
+Everything follows Rasmussen & Williams (2006), "RW", algorithm by algorithm; lines are cited.
+A non-zero prior mean enters as in GPML: ``f = K a + m`` with ``a = K^-1 (f - m)``.
+
+Binary Newton iterations (RW Alg. 3.1) solve ``B z = r`` with ``B = I + W^1/2 K W^1/2`` either by
+a Cholesky factorisation per step (``solver="cholesky"``) or by conjugate gradients with products
+by the precomputed ``K`` (``solver="cg"``: O(N^2) per product, exact to a relative residual of
+``cg_tol``); ``"auto"`` uses CG for N >= 1500, falling back to Cholesky for a step where CG
+stalls. Either way the posterior is factorised once at the mode for the variance and the LML.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import logsumexp, softmax
+
+from terragp.errors import ConvergenceWarning
+from terragp.gp._linalg import cho_inverse, cho_solve, cholesky, solve_lower
+from terragp.gp.likelihoods import Likelihood
+
+__all__ = [
+    "ExactPosterior",
+    "exact_posterior",
+    "exact_lml_gradient",
+    "exact_predict",
+    "LaplacePosterior",
+    "laplace_binary",
+    "laplace_binary_lml_gradient",
+    "laplace_binary_predict",
+    "MulticlassPosterior",
+    "laplace_multiclass",
+    "laplace_multiclass_lml_gradient",
+    "laplace_multiclass_predict",
+    "multiclass_proba",
+]
+
+_LOG2PI = math.log(2.0 * math.pi)
+
+
+# --------------------------------------------------------------------------------------------
+# Exact regression, RW Alg. 2.1 and eq. 5.9
+# --------------------------------------------------------------------------------------------
+@dataclass
+class ExactPosterior:
+    """Exact GP regression posterior: ``L L^T = K + noise I`` and ``alpha = (K + noise I)^-1 (y - m)``."""
+
+    L: np.ndarray  # [N, N]
+    alpha: np.ndarray  # [N]
+    lml: float
+    noise_variance: float
+    jitter: float = 0.0
+
+
+def exact_posterior(K: np.ndarray, y: np.ndarray, m: np.ndarray, noise_variance: float,
+                    overwrite_K: bool = False) -> ExactPosterior:
+    """RW Alg. 2.1 lines 2-3 and 8 with a prior mean ``m``."""
+    n = K.shape[0]
+    Ky = K if overwrite_K else K.copy()
+    Ky[np.diag_indices(n)] += noise_variance
+    L, jitter = cholesky(Ky, overwrite=True, what="K + noise I")  # Alg. 2.1, line 2
+    r = y - m
+    alpha = cho_solve(L, r)  # line 3
+    # line 8: log p(y|X) = -1/2 y^T alpha - sum log L_ii - n/2 log 2 pi
+    lml = -0.5 * float(r @ alpha) - float(np.sum(np.log(np.diagonal(L)))) - 0.5 * n * _LOG2PI
+    return ExactPosterior(L=L, alpha=alpha, lml=lml, noise_variance=noise_variance, jitter=jitter)
+
+
+def exact_lml_gradient(post: ExactPosterior, kernel_gradients: Iterable[np.ndarray],
+                       mean_gradient: np.ndarray, noise_is_free: bool) -> np.ndarray:
+    """RW eq. 5.9: ``d lml / d theta_j = 1/2 tr((alpha alpha^T - Ky^-1) dKy/dtheta_j)``.
+
+    Order: kernel hyperparameters, then log noise variance (if free), then mean
+    hyperparameters (``d lml / d theta_m = alpha^T dm``).
+    """
+    Kinv = cho_inverse(post.L)  # trace term only, never used to solve
+    a = post.alpha
+    grads = []
+    for dK in kernel_gradients:
+        grads.append(0.5 * float(a @ dK @ a) - 0.5 * float(np.einsum("ij,ij->", Kinv, dK)))
+    if noise_is_free:  # dKy/dlog(noise) = noise I
+        s2 = post.noise_variance
+        grads.append(0.5 * s2 * (float(a @ a) - float(np.trace(Kinv))))
+    grads.extend((mean_gradient.T @ a).tolist())
+    return np.asarray(grads, dtype=float)
+
+
+def exact_predict(post: ExactPosterior, Ks: np.ndarray, kss_diag: np.ndarray, ms: np.ndarray,
+                  want_var: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """RW Alg. 2.1 lines 4-6: latent predictive mean and variance (no observation noise)."""
+    mean = ms + Ks.T @ post.alpha  # line 4
+    if not want_var:
+        return mean, None
+    v = solve_lower(post.L, Ks)  # line 5
+    var = kss_diag - np.einsum("ij,ij->j", v, v)  # line 6
+    return mean, np.maximum(var, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Binary Laplace, RW Alg. 3.1, 3.2, 5.1
+# --------------------------------------------------------------------------------------------
+@dataclass
+class LaplacePosterior:
+    """Binary Laplace posterior at the mode ``f_hat``.
+
+    ``L`` is the Cholesky factor of ``B = I + W^1/2 K W^1/2`` at the mode (RW Alg. 3.1, line 5),
+    ``grad`` is ``d log p(y | f_hat) / df``.
+    """
+
+    f_hat: np.ndarray  # [N]
+    a: np.ndarray  # [N], K^-1 (f_hat - m)
+    W: np.ndarray  # [N]
+    grad: np.ndarray  # [N]
+    d3: np.ndarray  # [N]
+    L: np.ndarray  # [N, N]
+    lml: float
+    n_newton: int
+    n_factorisations: int
+    n_matvec: int
+    converged: bool
+    jitter: float = 0.0
+    info: dict = field(default_factory=dict)
+
+
+def _cg(matvec: Callable[[np.ndarray], np.ndarray], r: np.ndarray, x0: np.ndarray,
+        rtol: float, max_iter: int) -> tuple[np.ndarray, int, bool]:
+    """Conjugate gradients for an SPD operator; returns (x, n_matvec, converged)."""
+    x = x0.copy()
+    res = r - matvec(x)
+    nm = 1
+    p = res.copy()
+    rs = float(res @ res)
+    target = (rtol * float(np.linalg.norm(r))) ** 2
+    if rs <= target:
+        return x, nm, True
+    for _ in range(max_iter):
+        Ap = matvec(p)
+        nm += 1
+        alpha = rs / float(p @ Ap)
+        x += alpha * p
+        res -= alpha * Ap
+        rs_new = float(res @ res)
+        if rs_new <= target:
+            return x, nm, True
+        p *= rs_new / rs
+        p += res
+        rs = rs_new
+    return x, nm, False
+
+
+def _factor_B(K: np.ndarray, sW: np.ndarray) -> tuple[np.ndarray, float]:
+    """Cholesky of ``B = I + W^1/2 K W^1/2`` (RW Alg. 3.1, line 5), one N x N buffer."""
+    B = K * sW[:, None]  # [N, N]
+    B *= sW[None, :]
+    B[np.diag_indices_from(B)] += 1.0
+    return cholesky(B, overwrite=True, what="B = I + W^1/2 K W^1/2")
+
+
+def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Likelihood, *,
+                   a0: np.ndarray | None = None, tol: float = 1e-10, max_iter: int = 100,
+                   solver: str = "auto", cg_tol: float = 1e-9, max_cg: int | None = None
+                   ) -> LaplacePosterior:
+    """Mode finding for binary Laplace GPC (RW Alg. 3.1) with a prior mean and a line search.
+
+    Parameters
+    ----------
+    K : ndarray (N, N)
+        Prior covariance of the latent function at the training inputs.
+    y : ndarray (N,)
+        Labels in {-1, +1} (or real targets for the Gaussian likelihood).
+    m : ndarray (N,)
+        Prior mean at the training inputs.
+    a0 : ndarray (N,), optional
+        Warm start ``a = K^-1 (f - m)`` (for example from a previous fit).
+    tol : float
+        Stop when the objective ``Psi`` improves by less than ``tol`` and the largest latent
+        change is below ``sqrt(tol)``.
+    max_iter : int
+        Newton iteration cap; reaching it issues a :class:`ConvergenceWarning`.
+    solver : {"auto", "cholesky", "cg"}
+        How the Newton systems are solved (see the module docstring).
+
+    Returns
+    -------
+    LaplacePosterior
+        With ``lml`` the Laplace approximation ``log q(y | X)`` (RW Alg. 3.1, line 10).
+    """
+    n = K.shape[0]
+    if solver not in ("auto", "cholesky", "cg"):
+        raise ValueError(f"solver must be 'auto', 'cholesky' or 'cg', got {solver!r}")
+    use_cg = solver == "cg" or (solver == "auto" and n >= 1500)
+    max_cg = max_cg or min(n, 400)
+    a = np.zeros(n) if a0 is None else np.array(a0, dtype=float)
+    Ka = K @ a if a0 is not None else np.zeros(n)
+    n_mv = 1 if a0 is not None else 0
+    f = Ka + m
+
+    def psi_of(a_, Ka_):
+        f_ = Ka_ + m
+        return -0.5 * float(a_ @ Ka_) + float(np.sum(likelihood.derivatives(y, f_)[0]))
+
+    psi = psi_of(a, Ka)
+    n_fact = 0
+    z_prev = np.zeros(n)
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        _, d1, d2, _ = likelihood.derivatives(y, f)
+        W = -d2  # line 4
+        sW = np.sqrt(np.maximum(W, 0.0))
+        b = W * (f - m) + d1  # line 6 (with the mean)
+        Kb = K @ b
+        n_mv += 1
+        rhs = sW * Kb
+        z = None
+        if use_cg:
+            def matvec(v, sW=sW):
+                return v + sW * (K @ (sW * v))
+
+            z, nm, ok = _cg(matvec, rhs, z_prev, cg_tol, max_cg)
+            n_mv += nm
+            if not ok:
+                z = None
+        if z is None:
+            L, _ = _factor_B(K, sW)  # line 5
+            n_fact += 1
+            z = cho_solve(L, rhs)
+            del L
+        z_prev = z
+        a_new = b - sW * z  # line 7: a = b - W^1/2 L^T \ (L \ (W^1/2 K b))
+        # K a_new = K b - K (sW z): one more product gives the line-search direction in f.
+        da = a_new - a
+        Kda = K @ da
+        n_mv += 1
+        step = 1.0
+        for _ in range(30):  # step halving: Psi must not decrease
+            a_try = a + step * da
+            Ka_try = Ka + step * Kda
+            psi_try = psi_of(a_try, Ka_try)
+            if psi_try >= psi - 1e-12 * max(1.0, abs(psi)):
+                break
+            step *= 0.5
+        df = float(np.max(np.abs(step * Kda))) if n else 0.0
+        gain = psi_try - psi
+        a, Ka, psi = a_try, Ka_try, psi_try
+        f = Ka + m
+        if gain < tol and df < math.sqrt(tol):
+            converged = True
+            break
+    if not converged:
+        warnings.warn(
+            f"Laplace mode finding stopped after {max_iter} Newton iterations without reaching "
+            f"tol={tol:g}; increase max_iter_newton or check the hyperparameters",
+            ConvergenceWarning, stacklevel=3)
+    lp, d1, d2, d3 = likelihood.derivatives(y, f)
+    W = -d2
+    sW = np.sqrt(np.maximum(W, 0.0))
+    L, jitter = _factor_B(K, sW)  # factorised once at the mode
+    n_fact += 1
+    # RW Alg. 3.1, line 10 (a^T (f - m) = (f - m)^T K^-1 (f - m))
+    lml = -0.5 * float(a @ (f - m)) + float(np.sum(lp)) - float(np.sum(np.log(np.diagonal(L))))
+    return LaplacePosterior(f_hat=f, a=a, W=W, grad=d1, d3=d3, L=L, lml=lml, n_newton=it,
+                            n_factorisations=n_fact, n_matvec=n_mv, converged=converged,
+                            jitter=jitter)
+
+
+def laplace_binary_lml_gradient(post: LaplacePosterior, K: np.ndarray,
+                                kernel_gradients: Iterable[np.ndarray],
+                                mean_gradient: np.ndarray) -> np.ndarray:
+    """RW Alg. 5.1 (lines 4-13), extended with prior-mean hyperparameters as in GPML.
+
+    Order: kernel log-hyperparameters, then mean hyperparameters.
+    """
+    sW = np.sqrt(post.W)
+    L = post.L
+    R = cho_inverse(L)  # line 5: R = W^1/2 L^T \ (L \ W^1/2)
+    R *= sW[:, None]
+    R *= sW[None, :]
+    C = solve_lower(L, K * sW[:, None])  # line 5: C = L \ (W^1/2 K)   [N, N]
+    # line 6: s2 = d(-1/2 log|B|)/df = 1/2 diag((K^-1 + W)^-1) d^3 log p
+    s2 = 0.5 * (np.diagonal(K) - np.einsum("ij,ij->j", C, C)) * post.d3
+    del C
+    a = post.a
+    grads = []
+    for dK in kernel_gradients:  # lines 8-11
+        s1 = 0.5 * float(a @ dK @ a) - 0.5 * float(np.einsum("ij,ij->", R, dK))
+        b = dK @ post.grad
+        s3 = b - K @ (R @ b)
+        grads.append(s1 + float(s2 @ s3))
+    for j in range(mean_gradient.shape[1]):
+        dm = mean_gradient[:, j]
+        # explicit a^T dm, implicit through f_hat: df_hat = (I + K W)^-1 dm = dm - K R dm
+        grads.append(float(a @ dm) + float(s2 @ (dm - K @ (R @ dm))))
+    return np.asarray(grads, dtype=float)
+
+
+def laplace_binary_predict(post: LaplacePosterior, Ks: np.ndarray, kss_diag: np.ndarray,
+                           ms: np.ndarray, want_var: bool = True
+                           ) -> tuple[np.ndarray, np.ndarray | None]:
+    """RW Alg. 3.2 lines 4-6: latent predictive mean and variance with a prior mean."""
+    mean = ms + Ks.T @ post.grad  # line 4: f* = m* + k*^T grad log p(y|f_hat)
+    if not want_var:
+        return mean, None
+    sW = np.sqrt(post.W)
+    v = solve_lower(post.L, Ks * sW[:, None])  # line 5
+    var = kss_diag - np.einsum("ij,ij->j", v, v)  # line 6
+    return mean, np.maximum(var, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Multi-class Laplace, RW Alg. 3.3, 3.4 (one shared K for the C latent functions)
+# --------------------------------------------------------------------------------------------
+@dataclass
+class MulticlassPosterior:
+    """Multi-class Laplace posterior at the mode (RW Alg. 3.3); arrays are (N, C) by class."""
+
+    f_hat: np.ndarray  # [N, C]
+    a: np.ndarray  # [N, C]
+    pi: np.ndarray  # [N, C]
+    E: list[np.ndarray]  # C x [N, N]
+    M_chol: np.ndarray  # [N, N], chol(sum_c E_c)
+    lml: float
+    n_newton: int
+    converged: bool
+    jitter: float = 0.0
+
+
+def _softmax_terms(Y, F, M, a):
+    """Psi = -1/2 a^T (f - m) + y^T f - sum_i log sum_c exp f_ic   (RW eq. 3.39)."""
+    return (-0.5 * float(np.sum(a * (F - M))) + float(np.sum(Y * F))
+            - float(np.sum(logsumexp(F, axis=1))))
+
+
+def _multiclass_factors(K: np.ndarray, pi: np.ndarray):
+    """RW Alg. 3.3 lines 5-10: E_c, z_c and M = chol(sum_c E_c)."""
+    n, C = pi.shape
+    E = []
+    z = 0.0
+    jit = 0.0
+    for c in range(C):
+        sD = np.sqrt(pi[:, c])
+        L, j = _factor_B(K, sD)  # line 6: L = chol(I + D_c^1/2 K D_c^1/2)
+        jit = max(jit, j)
+        Ec = cho_inverse(L)  # line 7: E_c = D_c^1/2 L^T \ (L \ D_c^1/2)
+        Ec *= sD[:, None]
+        Ec *= sD[None, :]
+        E.append(Ec)
+        z += float(np.sum(np.log(np.diagonal(L))))  # line 8
+    Msum = np.sum(E, axis=0)
+    Mc, j = cholesky(Msum, overwrite=True, what="sum_c E_c")  # line 10
+    jit = max(jit, j)
+    return E, z, Mc, jit
+
+
+def laplace_multiclass(K: np.ndarray, Y: np.ndarray, M: np.ndarray, *,
+                       a0: np.ndarray | None = None, tol: float = 1e-10,
+                       max_iter: int = 100) -> MulticlassPosterior:
+    """Mode finding for multi-class Laplace GPC with the softmax likelihood (RW Alg. 3.3).
+
+    Parameters
+    ----------
+    K : ndarray (N, N)
+        Covariance shared by the C latent functions.
+    Y : ndarray (N, C)
+        One-hot labels.
+    M : ndarray (N, C)
+        Prior means.
+
+    Notes
+    -----
+    The LML includes the ``log|sum_c E_c|`` part of ``1/2 log|I + W K|``: by the determinant
+    lemma ``|I + K W| = prod_c |I + D_c^1/2 K D_c^1/2| * |sum_c E_c|`` (verified against the dense
+    ``(NC) x (NC)`` determinant in the tests).
+    """
+    n, C = Y.shape
+    a = np.zeros((n, C)) if a0 is None else np.array(a0, dtype=float)
+    F = K @ a + M
+    psi = _softmax_terms(Y, F, M, a)
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        pi = softmax(F, axis=1)  # line 4
+        E, _, Mc, _ = _multiclass_factors(K, pi)
+        G = F - M
+        # line 12: b = (D - Pi Pi^T)(f - m) + y - pi   (per point: W_i = diag(pi_i) - pi_i pi_i^T)
+        b = pi * G - pi * np.sum(pi * G, axis=1, keepdims=True) + Y - pi
+        Kb = K @ b  # [N, C]
+        c_ = np.stack([E[c] @ Kb[:, c] for c in range(C)], axis=1)  # line 13: c = E K b
+        t = cho_solve(Mc, np.sum(c_, axis=1))  # M^T \ (M \ R^T c)
+        a_new = b - c_ + np.stack([E[c] @ t for c in range(C)], axis=1)  # line 14
+        da = a_new - a
+        Kda = K @ da
+        step = 1.0
+        for _ in range(30):
+            a_try = a + step * da
+            F_try = F + step * Kda
+            psi_try = _softmax_terms(Y, F_try, M, a_try)
+            if psi_try >= psi - 1e-12 * max(1.0, abs(psi)):
+                break
+            step *= 0.5
+        gain = psi_try - psi
+        dfmax = float(np.max(np.abs(step * Kda)))
+        a, F, psi = a_try, F_try, psi_try
+        if gain < tol and dfmax < math.sqrt(tol):
+            converged = True
+            break
+    if not converged:
+        warnings.warn(f"multi-class Laplace mode finding stopped after {max_iter} Newton "
+                      f"iterations without reaching tol={tol:g}", ConvergenceWarning, stacklevel=3)
+    pi = softmax(F, axis=1)
+    E, z, Mc, jit = _multiclass_factors(K, pi)
+    # RW Alg. 3.3 line 17 with the full 1/2 log|I + W K| = sum_c z_c + sum log diag(M)
+    lml = psi - z - float(np.sum(np.log(np.diagonal(Mc))))
+    return MulticlassPosterior(f_hat=F, a=a, pi=pi, E=E, M_chol=Mc, lml=lml, n_newton=it,
+                               converged=converged, jitter=jit)
+
+
+def laplace_multiclass_lml_gradient(post: MulticlassPosterior, K: np.ndarray, Y: np.ndarray,
+                                    kernel_gradients: Iterable[np.ndarray],
+                                    mean_gradient: np.ndarray) -> np.ndarray:
+    """Gradient of the multi-class Laplace LML (the multi-class analogue of RW Alg. 5.1).
+
+    ``d log q / d theta = 1/2 a^T dK a - 1/2 tr(Q dK) + s2^T (I + K W)^-1 dK (y - pi)`` with
+    ``Q = (K + W^-1)^-1 = E - E R M^-1 R^T E`` (RW eq. 3.41) and
+    ``s2 = d(-1/2 log|I + K W|)/df``; for the mean the explicit term is ``a^T dm`` and the implicit
+    one ``s2^T (I + K W)^-1 dm``. Order: kernel, then mean hyperparameters (a mean is shared by
+    all classes).
+    """
+    n, C = post.pi.shape
+    pi, E, Mc = post.pi, post.E, post.M_chol
+    # Sigma = (K^-1 + W)^-1 = K - K Q K; we need its per-point C x C blocks Sigma_i.
+    EK = [E[c] @ K for c in range(C)]  # [N, N] each
+    V = [solve_lower(Mc, EK[c]) for c in range(C)]  # M^-1/2 E_c K
+    Sig = np.empty((n, C, C))
+    for c in range(C):
+        kek = np.einsum("ij,ij->j", EK[c], K)  # diag(K E_c K)
+        for c2 in range(c, C):
+            blk = np.einsum("ki,ki->i", V[c], V[c2])
+            if c2 == c:
+                blk = blk + np.diagonal(K) - kek
+            Sig[:, c, c2] = blk
+            Sig[:, c2, c] = blk
+    del EK, V
+    Wi = pi[:, :, None] * np.eye(C)[None] - pi[:, :, None] * pi[:, None, :]  # [N, C, C]
+    dSig = np.einsum("icc->ic", Sig)
+    # s2[i, c] = -1/2 tr(Sigma_i dW_i/df_ic), dW_i/df_ic = diag(g) - g pi^T - pi g^T, g = W_i[c]
+    s2 = -0.5 * (np.einsum("ick,ik->ic", Wi, dSig)
+                 - 2.0 * np.einsum("ick,ikl,il->ic", Wi, Sig, pi))
+    U = [solve_lower(Mc, E[c]) for c in range(C)]
+    Qd = [E[c] - U[c].T @ U[c] for c in range(C)]  # diagonal blocks of Q
+    del U
+
+    def inv_IKW(B):  # (I + K W)^-1 B = B - K Q B, B [N, C]
+        EB = np.stack([E[c] @ B[:, c] for c in range(C)], axis=1)
+        t = cho_solve(Mc, np.sum(EB, axis=1))
+        QB = EB - np.stack([E[c] @ t for c in range(C)], axis=1)
+        return B - K @ QB
+
+    a = post.a
+    r = Y - pi
+    grads = []
+    for dK in kernel_gradients:
+        s1 = 0.5 * float(np.sum(a * (dK @ a))) - 0.5 * sum(
+            float(np.einsum("ij,ij->", Qd[c], dK)) for c in range(C))
+        grads.append(s1 + float(np.sum(s2 * inv_IKW(dK @ r))))
+    for j in range(mean_gradient.shape[1]):
+        dm = np.repeat(mean_gradient[:, j:j + 1], C, axis=1)
+        grads.append(float(np.sum(a * dm)) + float(np.sum(s2 * inv_IKW(dm))))
+    return np.asarray(grads, dtype=float)
+
+
+def laplace_multiclass_predict(post: MulticlassPosterior, Ks: np.ndarray, kss_diag: np.ndarray,
+                               Ms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """RW Alg. 3.4 lines 2-9: latent mean (M*, C) and covariance (M*, C, C) at test inputs."""
+    C = post.pi.shape[1]
+    # line 4: mu*_c = m*_c + k*_c^T (y_c - pi_c); at the mode a = K^-1 (f_hat - m) = y - pi
+    mean = Ms + Ks.T @ post.a
+    m = Ks.shape[1]
+    cov = np.zeros((m, C, C))
+    Wc = []
+    for c in range(C):
+        EKs = post.E[c] @ Ks  # line 5: b = E_c k*   [N, M*]
+        cov[:, c, c] = kss_diag - np.einsum("ij,ij->j", EKs, Ks)  # line 9
+        Wc.append(solve_lower(post.M_chol, EKs))
+    for c in range(C):  # lines 6-8: Sigma_cc' += (E_c k*)^T M^-1 (E_c' k*)
+        for c2 in range(c, C):
+            blk = np.einsum("ij,ij->j", Wc[c], Wc[c2])
+            cov[:, c, c2] += blk
+            if c2 != c:
+                cov[:, c2, c] += blk
+    return mean, cov
+
+
+def multiclass_proba(mean: np.ndarray, cov: np.ndarray, method: str = "mc",
+                     n_samples: int = 2000, rng: np.random.Generator | None = None) -> np.ndarray:
+    """Class probabilities ``E[softmax(f*)]`` under ``f* ~ N(mean, cov)`` (RW Alg. 3.4, 10-15).
+
+    ``method="mc"`` averages the softmax of ``n_samples`` seeded draws per test point (as
+    seed 001 and RW do; standard error below ``0.5 / sqrt(n_samples)``). ``method="qmc"`` is
+    deterministic: the same average over a fixed scrambled-Sobol point set of about
+    ``n_samples`` points (quasi-Monte Carlo, error close to ``1 / n_samples``; unlike a
+    sigma-point rule it stays accurate for the very wide latents of confident classifiers).
+    """
+    m, C = mean.shape
+    if method == "mc":
+        if rng is None:
+            rng = np.random.default_rng(0)
+        Lc = _batched_chol(cov)
+        out = np.empty((m, C))
+        for i in range(0, m, 256):
+            z = rng.standard_normal((min(256, m - i), n_samples, C))
+            f = mean[i:i + 256, None, :] + np.einsum("mcd,msd->msc", Lc[i:i + 256], z)
+            out[i:i + 256] = softmax(f, axis=2).mean(axis=1)
+        return out
+    if method == "qmc":
+        z = _qmc_normal(C, n_samples)  # fixed point set: deterministic
+        Lc = _batched_chol(cov)
+        out = np.empty((m, C))
+        for i in range(0, m, 256):
+            f = mean[i:i + 256, None, :] + np.einsum("mcd,sd->msc", Lc[i:i + 256], z)
+            out[i:i + 256] = softmax(f, axis=2).mean(axis=1)
+        return out
+    raise ValueError(f"method must be 'mc' or 'qmc', got {method!r}")
+
+
+def _qmc_normal(C: int, n: int) -> np.ndarray:
+    """A fixed set of ``n`` standard-normal points in C dimensions (scrambled Sobol, seed 0)."""
+    from scipy.stats import qmc
+    from scipy.special import ndtri
+
+    m = max(4, int(math.ceil(math.log2(max(n, 2)))))
+    u = qmc.Sobol(d=C, scramble=True, seed=0).random_base2(m)
+    return ndtri(np.clip(u, 1e-12, 1 - 1e-12))
+
+
+def _batched_chol(cov: np.ndarray) -> np.ndarray:
+    C = cov.shape[1]
+    sym = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    scale = np.maximum(np.einsum("icc->i", sym) / C, 1e-300)
+    for eps in (0.0, 1e-12, 1e-10, 1e-8, 1e-6):
+        try:
+            return np.linalg.cholesky(sym + (eps * scale)[:, None, None] * np.eye(C))
+        except np.linalg.LinAlgError:
+            continue
+    # Fall back to symmetric square roots of the PSD part.
+    w, U = np.linalg.eigh(sym)
+    return U * np.sqrt(np.maximum(w, 0.0))[:, None, :]
