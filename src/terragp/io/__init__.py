@@ -28,6 +28,21 @@ from terragp.io.bag_write import (
     write_map_bag,
     write_path_bag,
 )
+from terragp.io.model_files import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    hash_training_data,
+    load_model,
+    read_model_header,
+    save_model,
+)
+from terragp.io.pointclouds import (
+    POINT_CLOUD_SUFFIXES,
+    read_point_cloud,
+    read_point_fields,
+    read_points,
+    write_point_cloud,
+)
 from terragp.io.ros_msgs import RosbagsNotInstalledError
 
 __all__ = [
@@ -52,4 +67,17 @@ __all__ = [
     "PREDICTED_PATH_TOPIC",
     "PREDICTED_POSE_TOPIC",
     "RosbagsNotInstalledError",
+    # point-cloud files
+    "POINT_CLOUD_SUFFIXES",
+    "read_point_fields",
+    "read_points",
+    "read_point_cloud",
+    "write_point_cloud",
+    # model files
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "save_model",
+    "load_model",
+    "read_model_header",
+    "hash_training_data",
 ]

@@ -1,0 +1,42 @@
+"""``terragp bag inspect BAG``: what is in a bag and what terragp would use it for."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict
+
+__all__ = ["register", "cmd_inspect"]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``bag`` (with ``inspect``) to the CLI."""
+    bag = subparsers.add_parser("bag", help="look into ROS bags (ROS 1, ROS 2 sqlite3 and MCAP)",
+                                description="Look into ROS bags without ROS installed.")
+    sub = bag.add_subparsers(dest="bag_command", metavar="SUBCOMMAND")
+    insp = sub.add_parser(
+        "inspect", help="topics, types, counts, rates, time span, and terragp's use of each",
+        description="List a bag's topics (type, message count, rate) and time span, and say which "
+        "topic terragp would read for clouds, odometry, joystick, IMU and commands with the given "
+        "config (defaults: `terragp config dump`).")
+    insp.add_argument("bag", metavar="BAG", help="a ROS 1 .bag file or a ROS 2 bag folder")
+    insp.add_argument("--config", metavar="FILE", default=None,
+                      help="YAML config whose topic names to check (default: built-in defaults)")
+    insp.add_argument("--json", action="store_true", help="print the report as JSON")
+    insp.set_defaults(func=cmd_inspect)
+    bag.set_defaults(func=lambda args: (bag.print_help(), 2)[1])
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    """Print :func:`terragp.io.inspect_bag`'s report; 0 on success."""
+    from terragp.config import load_config
+    from terragp.io import inspect_bag
+
+    report = inspect_bag(args.bag, load_config(args.config))
+    if args.json:
+        print(json.dumps(asdict(report), indent=2, default=str))
+    else:
+        print(report.format())
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,327 @@
+"""Safe, versioned model files: arrays plus JSON metadata, never executable.
+
+Format ``terragp-model``, version 1
+-----------------------------------
+A model file is an uncompressed NumPy ``.npz`` (a ZIP archive of ``.npy`` members) holding
+
+* one member per model array, named as given to :func:`save_model` (numeric, boolean or
+  fixed-width string dtypes only; object arrays are refused, since they would need pickle);
+* a member ``__terragp_header__``: a 1-D ``uint8`` array of UTF-8 JSON, the header::
+
+    {
+      "format": "terragp-model",
+      "format_version": 1,
+      "terragp_version": "0.1.0",
+      "kind": "traversability",            # what the model is for; checked on load
+      "created_utc": "2026-01-01T00:00:00Z",
+      "feature_spec": {...},               # free dict: grid cells, cell size, frames, ...
+      "training_data_sha256": "ab12...",   # hash of the training data, or null
+      "arrays": {"X_train": {"dtype": "<f8", "shape": [100, 25]}, ...},
+      "meta": {...},                       # the model's own specs (kernel, mean, classes, ...)
+      "checksum_sha256": "..."             # over the arrays and the rest of the header
+    }
+
+The checksum is SHA-256 over, for each array in name order, its name, dtype string, shape and
+C-order bytes, followed by the canonical JSON (sorted keys, no spaces) of the header without
+``checksum_sha256``. Loading uses ``numpy.load(allow_pickle=False)`` and ``json``: nothing in the
+file is ever executed. A file of another format version, a truncated or altered file (ZIP CRC or
+checksum mismatch), a file of the wrong ``kind`` or a file that is not a terragp model gives a
+:class:`~terragp.errors.ModelFileError` that says which.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import uuid
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from terragp import __version__
+from terragp.errors import ModelFileError, OutputExistsError
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "HEADER_KEY",
+    "save_model",
+    "load_model",
+    "read_model_header",
+    "hash_training_data",
+    "arrays_checksum",
+]
+
+FORMAT_NAME = "terragp-model"
+FORMAT_VERSION = 1
+HEADER_KEY = "__terragp_header__"
+
+
+def hash_training_data(*arrays: np.ndarray) -> str:
+    """SHA-256 (hex) of training arrays: each array's dtype, shape and C-order bytes in turn.
+
+    Use it for ``training_data_sha256`` so a model can be traced to the data it was fit on.
+    """
+    h = hashlib.sha256()
+    for a in arrays:
+        arr = np.ascontiguousarray(np.asarray(a))
+        if arr.dtype.hasobject:
+            raise TypeError("hash_training_data needs numeric or string arrays, not object arrays")
+        h.update(arr.dtype.str.encode())
+        h.update(repr(arr.shape).encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def _canonical(obj: Any) -> bytes:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True).encode()
+
+
+def arrays_checksum(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any]) -> str:
+    """The file checksum: SHA-256 over the arrays (in name order) and the header without
+    ``checksum_sha256`` (see the module docstring)."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        arr = np.ascontiguousarray(arrays[name])
+        h.update(name.encode("utf-8") + b"\0")
+        h.update(arr.dtype.str.encode() + b"\0")
+        h.update(repr(tuple(arr.shape)).encode() + b"\0")
+        h.update(arr.tobytes())
+    h.update(_canonical({k: v for k, v in header.items() if k != "checksum_sha256"}))
+    return h.hexdigest()
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):  # numpy scalars (np.int64, np.float32, np.bool_)
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not a JSON value")
+
+
+def _check_keys(obj: Any, where: str) -> None:
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if not isinstance(k, str):
+                raise TypeError(f"{where} has a non-string key {k!r}; JSON keys must be strings")
+            _check_keys(v, f"{where}[{k!r}]")
+    elif isinstance(obj, (list, tuple)):
+        for i, v in enumerate(obj):
+            _check_keys(v, f"{where}[{i}]")
+
+
+def _to_json_value(obj: Any, where: str) -> Any:
+    """``obj`` as plain JSON values (tuples become lists, numpy scalars Python numbers)."""
+    _check_keys(obj, where)
+    try:
+        return json.loads(json.dumps(obj, default=_json_default))
+    except (TypeError, ValueError) as err:
+        raise TypeError(
+            f"{where} must hold only JSON values (dict with str keys, list, str, int, float, "
+            f"bool, None): {err}; put arrays in `arrays` instead"
+        ) from err
+
+
+def save_model(path: str | Path, kind: str, arrays: Mapping[str, np.ndarray],
+               meta: Mapping[str, Any], *, feature_spec: Mapping[str, Any] | None = None,
+               training_data_sha256: str | None = None, force: bool = False) -> Path:
+    """Save a model as a ``terragp-model`` file (see the module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+        File to write (``.npz`` is recommended; no suffix is added).
+    kind : str
+        What the model is, e.g. ``"traversability"`` or ``"motion"``; :func:`load_model` checks it.
+    arrays : mapping of str to ndarray
+        The model's arrays (training inputs, posterior factors, ...). Names must be non-empty
+        and not start with ``"__"``; dtypes numeric, boolean or fixed-width string.
+    meta : mapping
+        The model's own specification, JSON values only (kernel and mean with hyperparameters,
+        class labels, ...; tuples are stored as lists, numpy scalars as numbers).
+        :func:`load_model` returns it as stored.
+    feature_spec : mapping, optional
+        How features are made (grid cells, cell size, frames, ...), JSON values only.
+    training_data_sha256 : str, optional
+        :func:`hash_training_data` of the training data.
+    force : bool
+        Replace an existing file; without it an existing ``path`` is an error.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    OutputExistsError
+        ``path`` exists and ``force`` is false.
+    TypeError, ValueError
+        Bad kind, array names or dtypes, or metadata that is not JSON.
+    """
+    p = Path(path)
+    if p.exists() and not force:
+        raise OutputExistsError(f"{p} already exists; pass --force (force=True) to overwrite it, "
+                                f"or choose another path")
+    if p.is_dir():
+        raise OutputExistsError(f"{p} is a folder; give a file name such as {p / 'model.npz'}")
+    if not isinstance(kind, str) or not kind.strip():
+        raise ValueError(f"kind must be a non-empty string such as 'traversability', got {kind!r}")
+    clean: dict[str, np.ndarray] = {}
+    for name, value in arrays.items():
+        if not isinstance(name, str) or not name or name.startswith("__") or "/" in name:
+            raise ValueError(
+                f"array name {name!r} is not allowed: use a non-empty string without '/' that "
+                f"does not start with '__'"
+            )
+        arr = np.asarray(value)
+        if arr.dtype.hasobject or arr.dtype.kind not in "biufcUS":
+            raise TypeError(
+                f"array {name!r} has dtype {arr.dtype}; model files store numeric, boolean or "
+                f"fixed-width string arrays only (object arrays would need pickle)"
+            )
+        clean[name] = np.ascontiguousarray(arr)
+    meta_d = _to_json_value(dict(meta), "meta")
+    spec = _to_json_value(dict(feature_spec or {}), "feature_spec")
+    if training_data_sha256 is not None and not (
+        isinstance(training_data_sha256, str) and len(training_data_sha256) == 64
+    ):
+        raise ValueError("training_data_sha256 must be a 64-character hex SHA-256 digest "
+                         "(hash_training_data(X, y))")
+    header: dict[str, Any] = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "terragp_version": __version__,
+        "kind": kind,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "feature_spec": spec,
+        "training_data_sha256": training_data_sha256,
+        "arrays": {n: {"dtype": a.dtype.str, "shape": list(a.shape)} for n, a in clean.items()},
+        "meta": meta_d,
+    }
+    header["checksum_sha256"] = arrays_checksum(clean, header)
+    blob = np.frombuffer(json.dumps(header, sort_keys=True).encode("utf-8"), dtype=np.uint8)
+
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **{HEADER_KEY: blob}, **clean)
+        os.replace(tmp, p)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return p
+
+
+def _open_members(p: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Read and check the header, then read every array; ModelFileError on any defect."""
+    if not p.exists():
+        raise ModelFileError(f"model file {p} not found")
+    if not p.is_file():
+        raise ModelFileError(f"{p} is not a file; give the path of a model .npz")
+    if not zipfile.is_zipfile(p):
+        raise ModelFileError(
+            f"{p} is not a terragp model file (not an .npz archive, or truncated): "
+            f"make one with `terragp traversability train` or `terragp motion train`"
+        )
+    try:
+        with np.load(p, allow_pickle=False) as npz:
+            names = list(npz.files)
+            if HEADER_KEY not in names:
+                raise ModelFileError(
+                    f"{p} is an .npz but not a terragp model file (no {HEADER_KEY} member; "
+                    f"members: {', '.join(names[:10]) or 'none'})"
+                )
+            raw = npz[HEADER_KEY]
+            try:
+                header = json.loads(bytes(np.asarray(raw, dtype=np.uint8)).decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as err:
+                raise ModelFileError(f"{p}: the model header is damaged ({err}); the file was "
+                                     f"altered or truncated") from err
+            if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
+                raise ModelFileError(f"{p} is not a terragp model file (header format "
+                                     f"{header.get('format') if isinstance(header, dict) else None!r})")
+            version = header.get("format_version")
+            if version != FORMAT_VERSION:
+                raise ModelFileError(
+                    f"{p} has model-file format version {version!r} (written by terragp "
+                    f"{header.get('terragp_version', '?')}); this terragp "
+                    f"({__version__}) reads version {FORMAT_VERSION} only: upgrade terragp or "
+                    f"retrain the model"
+                )
+            arrays = {n: npz[n] for n in names if n != HEADER_KEY}
+    except ModelFileError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as err:
+        raise ModelFileError(
+            f"{p}: the model file is damaged ({err}); it was truncated or altered: retrain or "
+            f"copy it again"
+        ) from err
+    return header, arrays
+
+
+def read_model_header(path: str | Path) -> dict[str, Any]:
+    """The JSON header of a model file (format, versions, kind, feature_spec, arrays, meta),
+    after checking the whole file as :func:`load_model` does.
+
+    Raises
+    ------
+    ModelFileError
+    """
+    p = Path(path)
+    header, arrays = _open_members(p)
+    _verify(p, header, arrays)
+    return header
+
+
+def _verify(p: Path, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    listed = header.get("arrays")
+    if not isinstance(listed, dict) or set(listed) != set(arrays):
+        raise ModelFileError(f"{p}: the arrays in the file do not match its header; the file was "
+                             f"altered")
+    for name, spec in listed.items():
+        a = arrays[name]
+        if a.dtype.str != spec.get("dtype") or list(a.shape) != spec.get("shape"):
+            raise ModelFileError(f"{p}: array {name!r} is {a.dtype.str} {list(a.shape)}, the header "
+                                 f"says {spec.get('dtype')} {spec.get('shape')}; the file was altered")
+    if arrays_checksum(arrays, header) != header.get("checksum_sha256"):
+        raise ModelFileError(f"{p}: checksum mismatch; the model file was altered or corrupted "
+                             f"after it was saved: retrain or copy it again")
+
+
+def load_model(path: str | Path, expected_kind: str | None = None
+               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Load a model file saved by :func:`save_model`, checking it completely first.
+
+    Parameters
+    ----------
+    path : str or Path
+    expected_kind : str, optional
+        The ``kind`` the caller needs (``"traversability"`` for ``traversability map``); a model
+        of another kind is an error. ``None`` accepts any kind.
+
+    Returns
+    -------
+    arrays : dict of str to ndarray
+    meta : dict
+        The ``meta`` given to :func:`save_model`, unchanged. The rest of the header (kind,
+        feature_spec, training_data_sha256, versions) is in :func:`read_model_header`.
+
+    Raises
+    ------
+    ModelFileError
+        Not a model file, unknown format version, truncated or altered file, wrong kind.
+    """
+    p = Path(path)
+    header, arrays = _open_members(p)
+    _verify(p, header, arrays)
+    kind = header.get("kind")
+    if expected_kind is not None and kind != expected_kind:
+        raise ModelFileError(
+            f"{p} is a {kind!r} model, but a {expected_kind!r} model is needed here; pass a model "
+            f"made by `terragp {expected_kind} train`"
+        )
+    return arrays, dict(header.get("meta", {}))
