@@ -164,12 +164,13 @@ def write_plain_demo(path: Path, flavour: str, *, clouds: bool = True, odom: boo
             t = T0 + i * SEC // 20
             if odom_gap and odom_gap[0] <= i / 20 < odom_gap[1]:
                 continue
-            if backwards and i == 30:
-                t = T0 + 10 * SEC // 20  # a stamp from the past
+            # backwards: message 30's header carries a stamp from the past (a clock reset),
+            # while the bag's receive time keeps increasing
+            stamp = T0 + 10 * SEC // 20 if backwards and i == 30 else t
             if wrong_type_on_odom:
-                b.add(odom_topic, "sensor_msgs/msg/Imu", t, b.imu(t))
+                b.add(odom_topic, "sensor_msgs/msg/Imu", t, b.imu(stamp))
             else:
-                b.add(odom_topic, "nav_msgs/msg/Odometry", t, b.odom(t, 0.5 * i / 20))
+                b.add(odom_topic, "nav_msgs/msg/Odometry", t, b.odom(stamp, 0.5 * i / 20))
     if imu:
         for i in range(151):
             t = T0 + i * SEC // 50

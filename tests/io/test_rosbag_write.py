@@ -1,0 +1,262 @@
+"""terragp's bag writers: round trips, and output bags that plain rosbags opens with the right
+types and layouts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from terragp.config import CameraConfig, Config, JoyConfig, MotionConfig, TopicsConfig
+from terragp.errors import OutputExistsError
+from terragp.io import (
+    GRIDMAP_TOPIC,
+    MAP_TOPIC,
+    PATH_TOPIC,
+    PREDICTED_PATH_TOPIC,
+    PREDICTED_POSE_TOPIC,
+    read_demonstration_log,
+    read_drive_log,
+    write_demonstration_log,
+    write_drive_log,
+    write_map_bag,
+    write_path_bag,
+)
+from terragp.logs import (
+    CommandSeries,
+    DemonstrationLog,
+    DriveLog,
+    ImuSeries,
+    PointCloudFrame,
+    PoseSeries,
+)
+
+FLAVOURS = ["ros1", "sqlite3", "mcap"]
+SEC = 10**9
+
+
+def bag_name(flavour: str, stem: str) -> str:
+    return f"{stem}.bag" if flavour == "ros1" else stem
+
+
+def _yaw_quat(yaw: np.ndarray) -> np.ndarray:
+    return np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)], 1)
+
+
+def _poses(n: int, t0: int = 5 * SEC, dt: int = SEC // 10) -> PoseSeries:
+    st = t0 + np.arange(n, dtype=np.int64) * dt
+    yaw = np.linspace(0, 0.5, n)
+    pos = np.stack([np.linspace(0, 2, n), np.linspace(0, 0.3, n), np.zeros(n)], 1)
+    return PoseSeries(stamp_ns=st, position=pos, orientation=_yaw_quat(yaw))
+
+
+def _demo_log(with_orientation: bool) -> DemonstrationLog:
+    rng = np.random.default_rng(1)
+    odom = _poses(30)
+    clouds = [PointCloudFrame(int(odom.stamp_ns[k]) + 3_000_000,
+                              rng.normal(size=(50 + k, 3)).astype(np.float32).astype(float))
+              for k in range(0, 30, 6)]
+    st = odom.stamp_ns
+    imu = ImuSeries(st, np.tile([0.1, 0.0, 9.81], (st.size, 1)), np.zeros((st.size, 3)),
+                    orientation=odom.orientation if with_orientation else None)
+    gt = PoseSeries(st, odom.position + 0.01, odom.orientation)
+    ext = np.eye(4)
+    ext[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
+    ext[:3, 3] = [0.3, 0.0, 1.2]
+    return DemonstrationLog(clouds=clouds, odometry=odom, imu=imu,
+                            button_stamps_ns=np.array([st[10], st[20]], dtype=np.int64),
+                            camera_extrinsic=ext, ground_truth=gt, meta={"simulated": True})
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_demonstration_round_trip(tmp_path, flavour):
+    log = _demo_log(with_orientation=flavour != "ros1")
+    cfg = Config(joy=JoyConfig(button=3))
+    out = write_demonstration_log(log, tmp_path / bag_name(flavour, "demo"), flavour, config=cfg)
+    back = read_demonstration_log(out, cfg)
+    assert len(back.clouds) == len(log.clouds)
+    for a, b in zip(log.clouds, back.clouds):
+        assert a.stamp_ns == b.stamp_ns and a.frame_id == b.frame_id
+        np.testing.assert_allclose(b.points, a.points, atol=1e-6)
+    np.testing.assert_array_equal(back.odometry.stamp_ns, log.odometry.stamp_ns)
+    np.testing.assert_allclose(back.odometry.position, log.odometry.position)
+    np.testing.assert_allclose(back.odometry.orientation, log.odometry.orientation, atol=1e-12)
+    np.testing.assert_array_equal(back.button_stamps_ns, log.button_stamps_ns)
+    np.testing.assert_allclose(back.imu.linear_acceleration, log.imu.linear_acceleration)
+    if log.imu.orientation is None:
+        assert back.imu.orientation is None
+    else:
+        np.testing.assert_allclose(back.imu.orientation, log.imu.orientation, atol=1e-12)
+    np.testing.assert_allclose(back.ground_truth.position, log.ground_truth.position)
+    # the extrinsic travels as /tf_static and is recovered with camera.source = tf_static
+    tf_cfg = Config(joy=JoyConfig(button=3), camera=CameraConfig(source="tf_static"))
+    np.testing.assert_allclose(read_demonstration_log(out, tf_cfg).camera_extrinsic,
+                               log.camera_extrinsic, atol=1e-9)
+
+
+@pytest.mark.parametrize("flavour,command_type", [("ros1", "Twist"), ("sqlite3", "auto"),
+                                                  ("mcap", "TwistStamped")])
+def test_drive_round_trip(tmp_path, flavour, command_type):
+    n_cmd, n_imu = 20, 100
+    cmds = CommandSeries(stamp_ns=SEC + np.arange(n_cmd, dtype=np.int64) * SEC // 20,
+                         linear_x=np.linspace(0.1, 1.0, n_cmd), angular_z=np.linspace(-0.3, 0.3, n_cmd))
+    st = SEC + np.arange(n_imu, dtype=np.int64) * SEC // 100
+    imu = ImuSeries(st, np.c_[np.zeros(n_imu), np.zeros(n_imu), 9.81 + np.sin(np.arange(n_imu))],
+                    np.zeros((n_imu, 3)))
+    log = DriveLog(commands=cmds, imu=imu, pose=_poses(n_cmd, SEC, SEC // 20), track_width_m=0.9,
+                   terrain=np.array(["asphalt"] * n_cmd))
+    cfg = Config(motion=MotionConfig(track_width_m=0.9, command_type=command_type))
+    out = write_drive_log(log, tmp_path / bag_name(flavour, "drive"), flavour, config=cfg)
+    with AnyReader([out]) as r:
+        types = {c.topic: c.msgtype for c in r.connections}
+    assert types["/cmd_vel"] == ("geometry_msgs/msg/Twist" if command_type == "Twist"
+                                 else "geometry_msgs/msg/TwistStamped")
+    back = read_drive_log(out, cfg, terrain="asphalt")
+    np.testing.assert_array_equal(back.commands.stamp_ns, cmds.stamp_ns)
+    np.testing.assert_allclose(back.commands.linear_x, cmds.linear_x)
+    np.testing.assert_allclose(back.commands.angular_z, cmds.angular_z)
+    np.testing.assert_allclose(back.imu.linear_acceleration, imu.linear_acceleration)
+    np.testing.assert_allclose(back.pose.position, log.pose.position)
+    assert back.track_width_m == 0.9
+
+
+# ------------------------------------------------------------------------------- map bags
+
+def _read_all(bag: Path) -> dict[str, tuple[str, list]]:
+    """Decode every message with plain rosbags (definitions come from the bag itself)."""
+    out: dict[str, tuple[str, list]] = {}
+    with AnyReader([bag]) as r:
+        for conn, _t, raw in r.messages():
+            out.setdefault(conn.topic, (conn.msgtype, []))[1].append(r.deserialize(raw, conn.msgtype))
+    return out
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_map_bag_layouts(tmp_path, flavour):
+    # an asymmetric 3 x 2 grid (nx = 3 along x, ny = 2 along y), cell 0.5 m, origin (10, -2)
+    trav = np.array([[1.0, 0.9], [0.5, np.nan], [0.0, 0.2]])
+    ent = np.array([[0.0, 0.1], [0.2, 0.3], [0.4, 0.5]])
+    elev = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    out = write_map_bag(tmp_path / bag_name(flavour, "map"), trav, entropy=ent, elevation=elev,
+                        origin_xy_m=(10.0, -2.0), cell_size_m=0.5, stamp_ns=7 * SEC,
+                        driven_path=_poses(4), flavour=flavour)
+    msgs = _read_all(out)
+    # OccupancyGrid: one message, row-major from the origin, cell (1, 0) is +x of (0, 0)
+    mt, (grid,) = msgs[MAP_TOPIC]
+    assert mt == "nav_msgs/msg/OccupancyGrid"
+    assert grid.header.frame_id == "odom" and grid.header.stamp.sec == 7
+    assert (grid.info.width, grid.info.height) == (3, 2) and grid.info.resolution == 0.5
+    assert (grid.info.origin.position.x, grid.info.origin.position.y) == (10.0, -2.0)
+    data = np.asarray(grid.data).reshape(grid.info.height, grid.info.width)  # [iy, ix]
+    np.testing.assert_array_equal(data, [[0, 50, 100], [10, -1, 80]])
+    # GridMap: Eigen column-major; (0, 0) is the +x,+y corner; rows along -x, columns along -y
+    mt, (gm,) = msgs[GRIDMAP_TOPIC]
+    assert mt == "grid_map_msgs/msg/GridMap"
+    info = gm.info
+    header = gm.info.header if flavour == "ros1" else gm.header
+    assert header.frame_id == "odom"
+    assert (info.resolution, info.length_x, info.length_y) == (0.5, 1.5, 1.0)
+    assert (info.pose.position.x, info.pose.position.y) == (10.75, -1.5)  # the map centre
+    assert list(gm.layers) == ["traversability", "entropy", "elevation"]
+    for layer, src in zip(gm.data, (trav, ent, elev)):
+        dims = layer.layout.dim
+        assert [d.label for d in dims] == ["column_index", "row_index"]
+        assert (dims[0].size, dims[0].stride, dims[1].size, dims[1].stride) == (2, 6, 3, 3)
+        rows, cols = dims[1].size, dims[0].size
+        m = np.asarray(layer.data).reshape(cols, rows).T  # column-major -> M[row, col]
+        # M[r, c] is the cell at ix = nx - 1 - r, iy = ny - 1 - c
+        for r in range(rows):
+            for c in range(cols):
+                np.testing.assert_equal(m[r, c], np.float32(src[rows - 1 - r, cols - 1 - c]))
+    elev_m = np.asarray(gm.data[2].data).reshape(2, 3).T
+    assert elev_m[0, 0] == 6.0  # the +x,+y cell (ix = 2, iy = 1)
+    assert np.isnan(np.asarray(gm.data[0].data)).sum() == 1
+    # the driven path
+    mt, (path,) = msgs[PATH_TOPIC]
+    assert mt == "nav_msgs/msg/Path" and len(path.poses) == 4
+
+
+def test_map_bag_is_latched(tmp_path):
+    out = write_map_bag(tmp_path / "map", np.ones((2, 2)), origin_xy_m=(0, 0), cell_size_m=1.0)
+    meta = (out / "metadata.yaml").read_text()
+    assert "durability: 1" in meta  # transient local
+    out1 = write_map_bag(tmp_path / "map.bag", np.ones((2, 2)), origin_xy_m=(0, 0),
+                         cell_size_m=1.0, flavour="ros1")
+    with AnyReader([out1]) as r:
+        assert all(c.ext.latching == 1 for c in r.connections)
+
+
+def test_map_bag_input_checks(tmp_path):
+    with pytest.raises(ValueError, match=r"entropy has shape \(2, 3\), but traversability has \(3, 2\)"):
+        write_map_bag(tmp_path / "m", np.ones((3, 2)), entropy=np.ones((2, 3)),
+                      origin_xy_m=(0, 0), cell_size_m=1.0)
+    with pytest.raises(ValueError, match="must end in .bag"):
+        write_map_bag(tmp_path / "m", np.ones((3, 2)), origin_xy_m=(0, 0), cell_size_m=1.0,
+                      flavour="ros1")
+    with pytest.raises(ValueError, match="flavour must be one of mcap, sqlite3, ros1"):
+        write_map_bag(tmp_path / "m", np.ones((3, 2)), origin_xy_m=(0, 0), cell_size_m=1.0,
+                      flavour="db3")
+    assert not (tmp_path / "m").exists()
+
+
+# ------------------------------------------------------------------------------ path bags
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_path_bag(tmp_path, flavour):
+    poses = _poses(5)
+    cov = np.stack([np.diag([0.01 * (i + 1), 0.02 * (i + 1), 0.001 * (i + 1)]) for i in range(5)])
+    out = write_path_bag(tmp_path / bag_name(flavour, "pred"), poses, cov, flavour=flavour)
+    msgs = _read_all(out)
+    mt, (path,) = msgs[PREDICTED_PATH_TOPIC]
+    assert mt == "nav_msgs/msg/Path" and path.header.frame_id == "odom"
+    got = np.array([[p.pose.position.x, p.pose.position.y] for p in path.poses])
+    np.testing.assert_allclose(got, poses.position[:, :2])
+    assert [p.header.stamp.sec * SEC + p.header.stamp.nanosec for p in path.poses] == list(poses.stamp_ns)
+    mt, pws = msgs[PREDICTED_POSE_TOPIC]
+    assert mt == "geometry_msgs/msg/PoseWithCovarianceStamped" and len(pws) == 5
+    c6 = np.asarray(pws[2].pose.covariance).reshape(6, 6)
+    np.testing.assert_allclose(np.diag(c6), [0.03, 0.06, 0, 0, 0, 0.003])
+
+
+def test_path_bag_covariance_shape(tmp_path):
+    with pytest.raises(ValueError, match=r"covariances must have shape \(T, 3, 3\).*T = 5"):
+        write_path_bag(tmp_path / "p", _poses(5), np.zeros((4, 3, 3)))
+
+
+# ------------------------------------------------------------------------ never overwrite
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_existing_output_needs_force(tmp_path, flavour):
+    target = tmp_path / bag_name(flavour, "out")
+    write_path_bag(target, _poses(3), flavour=flavour)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    with pytest.raises(OutputExistsError, match="already exists; pass --force"):
+        write_path_bag(target, _poses(4), flavour=flavour)
+    with AnyReader([target]) as r:  # untouched
+        assert r.message_count == 1
+    write_path_bag(target, _poses(4), np.zeros((4, 2, 2)), flavour=flavour, force=True)
+    with AnyReader([target]) as r:
+        assert {c.topic for c in r.connections} == {PREDICTED_PATH_TOPIC, PREDICTED_POSE_TOPIC}
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # no temporary leftovers
+
+
+def test_force_never_deletes_a_plain_folder(tmp_path):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    (folder / "keep.jpg").write_bytes(b"x")
+    with pytest.raises(OutputExistsError, match="not a ROS 2 bag; refusing to replace it"):
+        write_path_bag(folder, _poses(3), force=True)
+    assert (folder / "keep.jpg").exists()
+
+
+def test_topics_follow_config(tmp_path):
+    cfg = Config(topics=TopicsConfig(clouds="/stereo/points2", odometry="/vo", joy="/pad",
+                                     imu=None, ground_truth=None))
+    log = _demo_log(with_orientation=False)
+    out = write_demonstration_log(log, tmp_path / "demo", config=cfg)
+    with AnyReader([out]) as r:
+        assert {c.topic for c in r.connections} == {"/stereo/points2", "/vo", "/pad", "/tf_static"}
+    back = read_demonstration_log(out, cfg)
+    assert back.imu is None and back.ground_truth is None and len(back.clouds) == 5
