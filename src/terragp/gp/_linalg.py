@@ -87,8 +87,10 @@ def cholesky(
     jitter = 0.0
     eps = JITTER_START
     while True:
-        L, info = lapack.dpotrf(work, lower=1, overwrite_a=1, clean=1)
+        # clean=0: on failure the strict upper triangle must survive to rebuild the matrix.
+        L, info = lapack.dpotrf(work, lower=1, overwrite_a=1, clean=0)
         if info == 0:
+            _zero_strict_upper(L)
             if jitter > 0.0:
                 warnings.warn(
                     f"{what} was not numerically positive definite; added jitter {jitter:.3g} "
@@ -113,6 +115,16 @@ def cholesky(
         jitter = eps * scale
         work[np.diag_indices(n)] = diag + jitter
         eps *= 10.0
+
+
+def _zero_strict_upper(L: np.ndarray) -> None:
+    """Zero the strict upper triangle in place, column by column (no index temporaries)."""
+    if L.flags.f_contiguous:
+        for j in range(1, L.shape[1]):
+            L[:j, j] = 0.0
+    else:  # pragma: no cover - dpotrf returns F-ordered arrays
+        for i in range(L.shape[0] - 1):
+            L[i, i + 1:] = 0.0
 
 
 def solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:

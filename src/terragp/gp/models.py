@@ -423,6 +423,7 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
 
     def predict(self, X):
         """Most probable class (binary: the sign of the latent mean, RW sec. 3.4)."""
+        X = self._check_fitted(X)
         if not self._multiclass:
             mean, _ = self.latent_mean_and_variance(X)
             return self.classes_[(mean > 0).astype(int)]
