@@ -115,6 +115,9 @@ class CameraConfig:
     source: Literal["config", "tf_static"] = "config"
     base_frame: str = "base_link"
 
+    def __post_init__(self) -> None:
+        _validate_camera(self)
+
     def extrinsic(self) -> np.ndarray:
         """Return ``T_base_camera`` as a (4, 4) float64 homogeneous transform."""
         if self.matrix is not None:
@@ -221,7 +224,13 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(f"labelling.ahead_start_m must be >= 0, got {cfg.labelling.ahead_start_m}")
     positive("labelling.traversed_spacing_m", cfg.labelling.traversed_spacing_m)
     positive("motion.track_width_m", cfg.motion.track_width_m)
-    cam = cfg.camera
+    _validate_camera(cfg.camera)
+    for name in ("clouds", "odometry", "joy", "cmd", "tf_static"):
+        if not getattr(cfg.topics, name):
+            raise ConfigError(f"topics.{name} must be a topic name such as '/{name}', got empty")
+
+
+def _validate_camera(cam: CameraConfig) -> None:
     if cam.matrix is not None:
         m = np.asarray(cam.matrix, dtype=float)
         if m.shape != (4, 4) or not np.all(np.isfinite(m)):
@@ -238,9 +247,6 @@ def _validate(cfg: Config) -> None:
                 f"camera.rotation_xyzw must be a unit quaternion (x, y, z, w), got norm "
                 f"{np.linalg.norm(q):.4f}"
             )
-    for name in ("clouds", "odometry", "joy", "cmd", "tf_static"):
-        if not getattr(cfg.topics, name):
-            raise ConfigError(f"topics.{name} must be a topic name such as '/{name}', got empty")
 
 
 # --------------------------------------------------------------------------- dict <-> dataclass
