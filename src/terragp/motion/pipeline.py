@@ -1,0 +1,388 @@
+"""The dynamic approach of seed 001 (Algorithm 1) as a streaming predictor.
+
+Two inputs arrive independently: IMU samples at 100 Hz and drive commands at about 3 Hz. Every
+time a full window of 128 vertical-acceleration samples has arrived and the robot is faster than
+``tau``, the window is classified (GPC), the 2-step Bayes filter is updated, and the terrain of
+the highest belief becomes the *applied model*; otherwise the last model is kept. Every command
+advances the UKF: the applied terrain's GP velocity model predicts ``(v, omega)`` with its
+variance, which the UKF carries into the pose ``(x, y, theta)``.
+
+The UKF state is ``[x, y, theta, v_prev, omega_prev]``: the previous velocities are GP inputs
+(eq. 10), so the velocity uncertainty feeds back into the next prediction, and the pose inherits
+the uncertainty of both (seed 001, Fig. 3).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from terragp.errors import InputError
+from terragp.filters import bayes, ukf
+from terragp.logs import DriveLog
+from terragp.motion.features import DEFAULT_TAU_MPS, WINDOW, fft_features
+from terragp.motion.velocity import OutOfRangeWarning, VelocityDataset
+
+__all__ = [
+    "STATE_NAMES",
+    "initial_pose_state",
+    "velocity_step",
+    "Trajectory",
+    "predict_fixed",
+    "DynamicPredictor",
+    "DynamicResult",
+    "run_dynamic",
+]
+
+STATE_NAMES = ("x", "y", "theta", "v", "omega")
+_ANGLES = (2,)
+
+
+def initial_pose_state(x: float = 0.0, y: float = 0.0, theta: float = 0.0,
+                       pos_std_m: float = 0.01, theta_std_rad: float = 0.005) -> ukf.GaussianState:
+    """A standing robot at a well-known pose (seed 001: "starting with a quite certain position")."""
+    P = np.diag([pos_std_m**2, pos_std_m**2, theta_std_rad**2, 1e-6, 1e-6])
+    return ukf.GaussianState(np.array([x, y, theta, 0.0, 0.0]), P)
+
+
+def _transition(model, cmd: np.ndarray, dt: float):
+    """Vectorised motion model for sigma points ``X`` (S, 5) and noise points ``W`` (S, 2)."""
+
+    def f(X: np.ndarray, W: np.ndarray) -> np.ndarray:
+        inp = np.empty((X.shape[0], 6))
+        inp[:, :4] = cmd  # [l_{t-1}, l_t, r_{t-1}, r_t]
+        inp[:, 4] = X[:, 3]  # v_{t-1}
+        inp[:, 5] = X[:, 4]  # omega_{t-1}
+        vw = model.predict(inp, check_range=False) + W  # seed 001, eq. (10) with GP noise
+        th = X[:, 2]
+        dth = vw[:, 1] * dt
+        mid = th + 0.5 * dth
+        out = np.empty_like(X)
+        out[:, 0] = X[:, 0] + vw[:, 0] * dt * np.cos(mid)
+        out[:, 1] = X[:, 1] + vw[:, 0] * dt * np.sin(mid)
+        out[:, 2] = th + dth
+        out[:, 3] = vw[:, 0]
+        out[:, 4] = vw[:, 1]
+        return out
+
+    return f
+
+
+def velocity_step(state: ukf.GaussianState, model, cmd: np.ndarray, dt: float, use_ukf: bool = True
+                  ) -> tuple[ukf.GaussianState, np.ndarray, np.ndarray, bool]:
+    """Advance one command period.
+
+    Parameters
+    ----------
+    state : GaussianState
+        ``[x, y, theta, v_prev, omega_prev]``.
+    model : velocity model
+        ``predict(X, return_var=..., check_range=...)`` as in :mod:`terragp.motion.velocity`.
+    cmd : ndarray of shape (4,)
+        ``[l_{t-1}, l_t, r_{t-1}, r_t]``.
+    dt : float
+        Period (s) until the next command.
+    use_ukf : bool
+        False propagates the mean only (the SVM approach of Sec. 5.2 has no variance).
+
+    Returns
+    -------
+    state : GaussianState
+        Pose at the next command.
+    vw_mean, vw_var : ndarray of shape (2,)
+        Predicted ``(v, omega)`` and their GP variance at the mean input.
+    out_of_range : bool
+        Whether the commands lie outside the model's training range.
+    """
+    x = state.mean
+    inp = np.array([[cmd[0], cmd[1], cmd[2], cmd[3], x[3], x[4]]])
+    oor = bool(model.range_.check(inp, model.name)) if hasattr(model, "range_") else False
+    mean, var = model.predict(inp, return_var=True, check_range=False)
+    mean, var = mean[0], var[0]
+    f = _transition(model, np.asarray(cmd, dtype=float), float(dt))
+    if use_ukf:
+        # GP-UKF (Ko et al. 2007): the GP variance at the mean is the process noise, augmented
+        new = ukf.predict(state, f, noise_cov=np.diag(np.maximum(var, 1e-12)), angles=_ANGLES)
+    else:
+        m = f(x[None, :], np.zeros((1, 2)))[0]
+        m[2] = ukf.wrap_angle(m[2])
+        new = ukf.GaussianState(m, np.zeros_like(state.cov))
+    return new, mean, var, oor
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Predicted trajectory at the command stamps.
+
+    Attributes
+    ----------
+    stamp_ns : ndarray of shape (K,)
+    mean : ndarray of shape (K, 5)
+        ``x, y, theta, v_prev, omega_prev`` (row 0: the start).
+    cov : ndarray of shape (K, 5, 5)
+    v, omega : ndarray of shape (K - 1,)
+        Predicted velocity of each step (GP mean at the filter mean).
+    v_var, omega_var : ndarray of shape (K - 1,)
+    applied : ndarray of shape (K - 1,) of str
+        Terrain model used at each step.
+    n_out_of_range : int
+        Steps whose commands lay outside the applied model's training range.
+    """
+
+    stamp_ns: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    v_var: np.ndarray
+    omega_var: np.ndarray
+    applied: np.ndarray
+    n_out_of_range: int = 0
+
+
+def _warn_oor(n: int, names: set[str]) -> None:
+    if n:
+        warnings.warn(
+            f"{n} step(s) had commands outside the training range of the velocity model(s) "
+            f"{sorted(names)}: those predictions extrapolate (the GP variance grows); record "
+            "training drives covering these commands",
+            OutOfRangeWarning,
+            stacklevel=3,
+        )
+
+
+def predict_fixed(model, ds: VelocityDataset, use_ukf: bool = True,
+                  start: ukf.GaussianState | None = None) -> Trajectory:
+    """Open-loop prediction of a whole drive with one model (the single-terrain and averaged
+    baselines), from a standing start at the drive's first pose."""
+    K = ds.stamp_ns.size
+    st = start or initial_pose_state(*ds.pose_xyt[0])
+    means = np.empty((K, 5))
+    covs = np.empty((K, 5, 5))
+    means[0], covs[0] = st.mean, st.cov
+    out = np.empty((K - 1, 4))
+    lp, rp = 0.0, 0.0
+    n_oor = 0
+    for k in range(K - 1):
+        cmd = np.array([lp, ds.left[k], rp, ds.right[k]])
+        st, m, v, oor = velocity_step(st, model, cmd, ds.dt_s[k], use_ukf)
+        n_oor += oor
+        means[k + 1], covs[k + 1] = st.mean, st.cov
+        out[k] = [m[0], m[1], v[0], v[1]]
+        lp, rp = ds.left[k], ds.right[k]
+    _warn_oor(n_oor, {getattr(model, "name", "model")})
+    return Trajectory(ds.stamp_ns, means, covs, out[:, 0], out[:, 1], out[:, 2], out[:, 3],
+                      np.full(K - 1, getattr(model, "name", "model")), n_oor)
+
+
+class DynamicPredictor:
+    """Algorithm 1 of seed 001 as a stateful shell over the pure filters.
+
+    Parameters
+    ----------
+    classifier : TerrainClassifier
+        Fitted; its ``classes_`` name the terrains.
+    models : dict of str to velocity model
+        One model per terrain the classifier knows.
+    tau_mps : float
+        Speed threshold below which windows are not classified.
+    use_ukf : bool
+        Carry the GP variance through a UKF (False: mean only, the SVM approach).
+    use_bayes : bool
+        Use the 2-step Bayes filter; False applies the raw classification.
+    imu_rate_hz : float
+        Nominal IMU rate for the gap check.
+    window : int
+        Samples per classification window (128).
+    start : GaussianState, optional
+        Initial pose (standing).
+    initial_terrain : str, optional
+        Model applied before the first classification (default: the first class).
+    """
+
+    def __init__(self, classifier, models: dict, tau_mps: float = DEFAULT_TAU_MPS,
+                 use_ukf: bool = True, use_bayes: bool = True, imu_rate_hz: float = 100.0,
+                 window: int = WINDOW, start: ukf.GaussianState | None = None,
+                 initial_terrain: str | None = None) -> None:
+        classes = [str(c) for c in classifier.classes_]
+        missing = [c for c in classes if c not in models]
+        if missing:
+            raise InputError(
+                f"no velocity model for terrain(s) {missing} the classifier can output; train a "
+                f"model on each (have {sorted(models)})"
+            )
+        if window < 128:
+            raise InputError(f"classification windows need at least 128 samples, got {window}")
+        self.classifier = classifier
+        self.models = models
+        self.classes = classes
+        self.tau_mps = float(tau_mps)
+        self.use_ukf = use_ukf
+        self.use_bayes = use_bayes
+        self.window = int(window)
+        self.period_ns = 1e9 / imu_rate_hz
+        self.state = start or initial_pose_state()
+        self.belief = bayes.initial_state(len(classes))
+        if initial_terrain is None:
+            self.current = classes[0]
+        else:
+            if initial_terrain not in models:
+                raise InputError(f"unknown terrain {initial_terrain!r}; known: {sorted(models)}")
+            self.current = initial_terrain
+        self._buf = np.empty(self.window)
+        self._n = 0  # valid samples in the buffer
+        self._new = 0  # samples since the last window
+        self._last_imu_ns: int | None = None
+        self._pending: tuple[int, float, float, str] | None = None
+        self._lr_prev = (0.0, 0.0)
+        self.classifications: list[tuple[int, str, str, np.ndarray]] = []
+        self.n_out_of_range = 0
+        self.n_nan = 0
+        self.n_gaps = 0
+
+    # -- IMU -----------------------------------------------------------------------------
+    def add_imu(self, stamp_ns: np.ndarray, az: np.ndarray) -> None:
+        """Feed vertical-acceleration samples (any number, in time order)."""
+        t = np.atleast_1d(np.asarray(stamp_ns, dtype=np.int64))
+        a = np.atleast_1d(np.asarray(az, dtype=float))
+        if t.shape != a.shape:
+            raise InputError(f"IMU stamps and samples differ in length: {t.shape} vs {a.shape}")
+        if t.size == 0:
+            return
+        prev = self._last_imu_ns
+        d = np.diff(np.concatenate([[prev], t])) if prev is not None else np.diff(t)
+        if np.any(d <= 0):
+            raise InputError("IMU timestamps went backwards or repeated; feed samples in time order")
+        # split at gaps and NaNs: a window never spans either
+        breaks = np.zeros(t.size, dtype=bool)
+        if prev is not None:
+            breaks |= np.concatenate([[t[0] - prev], np.diff(t)]) > 1.5 * self.period_ns
+        else:
+            breaks[1:] |= np.diff(t) > 1.5 * self.period_ns
+        nan = ~np.isfinite(a)
+        self.n_gaps += int(np.sum(breaks))
+        self.n_nan += int(np.sum(nan))
+        i = 0
+        while i < t.size:
+            if breaks[i]:
+                self._n = self._new = 0
+            if nan[i]:
+                self._n = self._new = 0
+                i += 1
+                continue
+            # copy a run of good samples up to the next break/NaN or window completion
+            j = i + 1
+            limit = min(t.size, i + (self.window - self._new))
+            while j < limit and not breaks[j] and not nan[j]:
+                j += 1
+            seg = a[i:j]
+            k = seg.size
+            if k >= self.window:
+                self._buf[:] = seg[-self.window :]
+            else:
+                self._buf = np.roll(self._buf, -k)
+                self._buf[-k:] = seg
+            self._n = min(self.window, self._n + k)
+            self._new += k
+            if self._n == self.window and self._new >= self.window:
+                self._new = 0
+                self._classify(int(t[j - 1]))
+            i = j
+        self._last_imu_ns = int(t[-1])
+
+    def _classify(self, stamp_ns: int) -> None:
+        speed = abs(self.state.mean[3])
+        if speed <= self.tau_mps:
+            return  # Algorithm 1, line 3: too slow to show the terrain
+        feats = fft_features(self._buf)  # line 4
+        proba = self.classifier.predict_proba(feats[None, :])[0]  # line 5
+        raw = self.classes[int(np.argmax(proba))]
+        if self.use_bayes:
+            self.belief = self.classifier.filter_step(self.belief, proba)  # line 6
+            chosen = self.classes[int(np.argmax(self.belief.belief))]
+        else:
+            chosen = raw
+        self.current = chosen  # line 7: selectModel
+        self.classifications.append((stamp_ns, raw, chosen, self.belief.belief.copy()))
+
+    # -- commands ------------------------------------------------------------------------
+    def add_command(self, stamp_ns: int, left: float, right: float) -> ukf.GaussianState:
+        """A new command: finish the previous command's period (known now), start this one.
+
+        Returns the pose belief at ``stamp_ns`` (Algorithm 1, lines 9-11).
+        """
+        if not (np.isfinite(left) and np.isfinite(right)):
+            raise InputError(f"command contains NaN or inf: left={left}, right={right}")
+        if self._pending is not None:
+            t0, l0, r0, terr = self._pending
+            if stamp_ns <= t0:
+                raise InputError("command timestamps went backwards or repeated")
+            self._advance(stamp_ns, t0, l0, r0, terr)
+        self._pending = (int(stamp_ns), float(left), float(right), self.current)
+        return self.state
+
+    def _advance(self, stamp_ns, t0, l0, r0, terr) -> None:
+        lp, rp = self._lr_prev
+        cmd = np.array([lp, l0, rp, r0])
+        self.state, m, v, oor = velocity_step(self.state, self.models[terr], cmd,
+                                              (stamp_ns - t0) * 1e-9, self.use_ukf)
+        self.n_out_of_range += oor
+        self._lr_prev = (l0, r0)
+        self.last_step = (m, v, terr)
+
+
+@dataclass(frozen=True)
+class DynamicResult:
+    """Output of :func:`run_dynamic`: the trajectory and the classification history."""
+
+    trajectory: Trajectory
+    class_stamp_ns: np.ndarray
+    class_raw: np.ndarray
+    class_filtered: np.ndarray
+    belief: np.ndarray
+    classes: list[str] = field(default_factory=list)
+
+
+def run_dynamic(log: DriveLog, ds: VelocityDataset, classifier, models: dict,
+                tau_mps: float = DEFAULT_TAU_MPS, use_ukf: bool = True, use_bayes: bool = True,
+                initial_terrain: str | None = None) -> DynamicResult:
+    """Replay a drive through :class:`DynamicPredictor`, interleaving IMU samples and commands
+    by time as they would arrive on the robot."""
+    t_imu = np.asarray(log.imu.stamp_ns, dtype=np.int64)
+    az = np.asarray(log.imu.linear_acceleration, dtype=float)[:, 2]
+    pred = DynamicPredictor(classifier, models, tau_mps=tau_mps, use_ukf=use_ukf,
+                            use_bayes=use_bayes, start=initial_pose_state(*ds.pose_xyt[0]),
+                            initial_terrain=initial_terrain)
+    K = ds.stamp_ns.size
+    means = np.empty((K, 5))
+    covs = np.empty((K, 5, 5))
+    vel = np.empty((K - 1, 4))
+    applied = []
+    cut = np.searchsorted(t_imu, ds.stamp_ns, side="right")
+    lo = 0
+    for k in range(K):
+        pred.add_imu(t_imu[lo : cut[k]], az[lo : cut[k]])
+        lo = cut[k]
+        if k < K - 1:
+            st = pred.add_command(int(ds.stamp_ns[k]), ds.left[k], ds.right[k])
+        else:
+            t0, l0, r0, terr = pred._pending
+            pred._advance(int(ds.stamp_ns[k]), t0, l0, r0, terr)
+            st = pred.state
+        means[k], covs[k] = st.mean, st.cov
+        if k > 0:
+            m, v, terr = pred.last_step
+            vel[k - 1] = [m[0], m[1], v[0], v[1]]
+            applied.append(terr)
+    _warn_oor(pred.n_out_of_range, set(applied))
+    traj = Trajectory(ds.stamp_ns, means, covs, vel[:, 0], vel[:, 1], vel[:, 2], vel[:, 3],
+                      np.array(applied), pred.n_out_of_range)
+    C = len(pred.classes)
+    if pred.classifications:
+        cs, raw, filt, bel = zip(*pred.classifications)
+        return DynamicResult(traj, np.array(cs, dtype=np.int64), np.array(raw), np.array(filt),
+                             np.vstack(bel), pred.classes)
+    return DynamicResult(traj, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=str),
+                         np.zeros(0, dtype=str), np.zeros((0, C)), pred.classes)

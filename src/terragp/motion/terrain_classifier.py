@@ -1,0 +1,230 @@
+"""Terrain classification from vibration features: the multi-class Laplace GPC of the core with
+the 2-step Bayes filter (seed 001, Sec. 4.2), and the k-NN alternative of Sec. 5.2.
+
+Both classifiers share one shell: features are log-magnitudes, standardised on the training set;
+a held-out part of the training data (by group, e.g. by run, when groups are given) gives the
+confusion matrix the Bayes filter of eq. (13) needs; the final model is refitted on all data.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from terragp._rng import RNGLike, as_generator
+from terragp.errors import InputError
+from terragp.filters import bayes
+from terragp.motion._optim import bounded_lbfgs
+
+__all__ = [
+    "TerrainClassifier",
+    "GPTerrainClassifier",
+    "KNNTerrainClassifier",
+    "confusion_counts",
+]
+
+
+def confusion_counts(y_true: np.ndarray, y_pred: np.ndarray, n_classes: int) -> np.ndarray:
+    """``M[i, j]`` = number of samples of true class ``i`` predicted as ``j`` (class indices)."""
+    M = np.zeros((n_classes, n_classes))
+    np.add.at(M, (np.asarray(y_true, dtype=int), np.asarray(y_pred, dtype=int)), 1.0)
+    return M
+
+
+def _log_features(F: np.ndarray) -> np.ndarray:
+    return np.log(np.asarray(F, dtype=float) + 1e-3)
+
+
+class TerrainClassifier:
+    """Shared shell: preprocessing, class bookkeeping, held-out confusion, the Bayes filter.
+
+    Parameters
+    ----------
+    n_max : int
+        At most this many training windows (a random subsample, stratified by class).
+    holdout : float
+        Fraction of the training data (of its groups, when given) held out for the confusion
+        matrix; 0 disables it (the filter then trusts the classifier).
+    p_stay : float
+        Stay probability of the default transition tensor (:func:`terragp.filters.bayes.transition_tensor`).
+    rng : numpy Generator, int or None
+    """
+
+    def __init__(self, n_max: int = 1500, holdout: float = 0.25, p_stay: float = 0.9,
+                 rng: RNGLike = 0) -> None:
+        self.n_max = int(n_max)
+        self.holdout = float(holdout)
+        self.p_stay = float(p_stay)
+        self.rng = rng
+
+    # -- to implement in subclasses -------------------------------------------------------
+    def _fit_model(self, X: np.ndarray, y: np.ndarray, gen: np.random.Generator, final: bool):
+        raise NotImplementedError
+
+    def _proba(self, model, X: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    # -------------------------------------------------------------------------------------
+    def fit(self, features: np.ndarray, labels: Sequence[str] | np.ndarray,
+            groups: np.ndarray | None = None) -> TerrainClassifier:
+        """Fit on vibration features (N, 64) with terrain names (N,); ``groups`` (N,) keeps
+        correlated windows (one run) together in the held-out split."""
+        F = np.asarray(features, dtype=float)
+        lab = np.asarray(labels).astype(str)
+        if F.ndim != 2 or F.shape[0] != lab.size:
+            raise InputError(f"features must be (N, D) with N labels; got {F.shape} and {lab.shape}")
+        if not np.all(np.isfinite(F)):
+            raise InputError("vibration features contain NaN or inf")
+        self.classes_ = np.unique(lab)
+        if self.classes_.size < 2:
+            raise InputError(f"need training windows of at least 2 terrains, got {list(self.classes_)}")
+        counts = {c: int(np.sum(lab == c)) for c in self.classes_}
+        small = [c for c, n in counts.items() if n < 5]
+        if small:
+            raise InputError(f"terrain(s) {small} have fewer than 5 training windows; record more")
+        gen = as_generator(self.rng)
+        y = np.searchsorted(self.classes_, lab)
+        idx = self._subsample(y, gen)
+        F, y = F[idx], y[idx]
+        g = None if groups is None else np.asarray(groups)[idx]
+        X = _log_features(F)
+        self.mu_, sd = X.mean(axis=0), X.std(axis=0)
+        self.sd_ = np.where(sd > 1e-9, sd, 1.0)
+        X = (X - self.mu_) / self.sd_
+        C = self.classes_.size
+        self.confusion_ = None
+        if self.holdout > 0:
+            tr, te = self._split(y, g, gen)
+            if te.size and np.unique(y[tr]).size == C:
+                m = self._fit_model(X[tr], y[tr], gen, final=False)
+                pred = np.argmax(self._proba(m, X[te]), axis=1)
+                self.confusion_ = confusion_counts(y[te], pred, C)
+        self.model_ = self._fit_model(X, y, gen, final=True)
+        self.prior_ = np.bincount(y, minlength=C) / y.size
+        self.transition_ = bayes.transition_tensor(C, self.p_stay)
+        return self
+
+    def _subsample(self, y: np.ndarray, gen: np.random.Generator) -> np.ndarray:
+        if y.size <= self.n_max:
+            return np.arange(y.size)
+        C = int(y.max()) + 1
+        per = self.n_max // C
+        parts = []
+        for c in range(C):
+            ic = np.flatnonzero(y == c)
+            parts.append(gen.choice(ic, min(per, ic.size), replace=False))
+        return np.sort(np.concatenate(parts))
+
+    def _split(self, y: np.ndarray, g: np.ndarray | None, gen: np.random.Generator):
+        n = y.size
+        if g is None:
+            perm = gen.permutation(n)
+            k = int(round(self.holdout * n))
+            te = np.sort(perm[:k])
+            tr = np.sort(perm[k:])
+            return tr, te
+        te_mask = np.zeros(n, dtype=bool)
+        for c in np.unique(y):
+            gs = np.unique(g[y == c])
+            if gs.size < 2:
+                continue  # a class with a single group cannot be held out by group
+            k = max(1, int(round(self.holdout * gs.size)))
+            chosen = gen.choice(gs, k, replace=False)
+            te_mask |= (y == c) & np.isin(g, chosen)
+        return np.flatnonzero(~te_mask), np.flatnonzero(te_mask)
+
+    def _prep(self, features: np.ndarray) -> np.ndarray:
+        F = np.atleast_2d(np.asarray(features, dtype=float))
+        if F.shape[1] != self.mu_.size:
+            raise InputError(f"expected {self.mu_.size} vibration features per window, got {F.shape[1]}")
+        if not np.all(np.isfinite(F)):
+            raise InputError("vibration features contain NaN or inf")
+        return (_log_features(F) - self.mu_) / self.sd_
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray:
+        """Class probabilities (N, C) in the order of ``classes_``."""
+        P = np.asarray(self._proba(self.model_, self._prep(features)), dtype=float)
+        P = np.clip(P, 0.0, None)
+        return P / P.sum(axis=1, keepdims=True)
+
+    def predict(self, features: np.ndarray) -> np.ndarray:
+        return self.classes_[np.argmax(self.predict_proba(features), axis=1)]
+
+    def index_of(self, terrain: str) -> int:
+        """Index of a terrain name in ``classes_``; a clear error for an unknown name."""
+        hit = np.flatnonzero(self.classes_ == terrain)
+        if hit.size == 0:
+            raise InputError(f"unknown terrain {terrain!r}; the classifier knows {list(self.classes_)}")
+        return int(hit[0])
+
+    def filter_step(self, state: bayes.BeliefState, proba: np.ndarray) -> bayes.BeliefState:
+        """One step of the 2-step Bayes filter (eqs. 12-13) with this classifier's confusion."""
+        return bayes.step(state, proba, self.transition_, self.confusion_,
+                          None if self.confusion_ is not None else self.prior_)
+
+    def filter_sequence(self, probas: np.ndarray) -> np.ndarray:
+        return bayes.filter_sequence(probas, self.transition_, self.confusion_,
+                                     None if self.confusion_ is not None else self.prior_)
+
+
+class GPTerrainClassifier(TerrainClassifier):
+    """The multi-class Laplace GP classifier of the core (softmax likelihood, RW2006 Sec. 3.5)
+    on standardised log FFT magnitudes, squared-exponential kernel.
+
+    Hyperparameters maximise the approximate log marginal likelihood on a subsample of
+    ``n_hyper`` windows; the held-out and final fits reuse them with the optimiser off.
+    """
+
+    def __init__(self, n_max: int = 1500, n_hyper: int = 200, maxiter: int = 25,
+                 holdout: float = 0.25, p_stay: float = 0.9, proba_method: str = "auto",
+                 rng: RNGLike = 0) -> None:
+        super().__init__(n_max=n_max, holdout=holdout, p_stay=p_stay, rng=rng)
+        self.maxiter = int(maxiter)
+        self.n_hyper = int(n_hyper)
+        self.proba_method = proba_method
+
+    def _fit_model(self, X, y, gen, final):
+        from terragp.gp import GPClassifier
+        from terragp.gp.kernels import ConstantKernel, SquaredExponential
+
+        if not hasattr(self, "kernel_fitted_"):
+            sub = np.arange(y.size)
+            if sub.size > self.n_hyper:
+                sub = np.sort(gen.choice(sub, self.n_hyper, replace=False))
+            d = X.shape[1]
+            hyper = GPClassifier(kernel=ConstantKernel(4.0) * SquaredExponential(float(np.sqrt(d))),
+                                 optimizer=bounded_lbfgs(self.maxiter), random_state=0,
+                                 proba_method=self.proba_method)
+            hyper.fit(X[sub], y[sub])
+            self.kernel_fitted_ = hyper.kernel_
+        clf = GPClassifier(kernel=self.kernel_fitted_, optimizer=None, random_state=0,
+                           proba_method=self.proba_method)
+        return clf.fit(X, y)
+
+    def _proba(self, model, X):
+        P = np.asarray(model.predict_proba(X))
+        # the core orders columns by model.classes_ (class indices here); map to all classes
+        out = np.zeros((X.shape[0], self.classes_.size))
+        out[:, np.asarray(model.classes_, dtype=int)] = P
+        return out
+
+
+class KNNTerrainClassifier(TerrainClassifier):
+    """k-nearest neighbours (k = 8, seed 001 Sec. 5.2): class probabilities are vote shares."""
+
+    def __init__(self, k: int = 8, n_max: int = 1500, holdout: float = 0.25, p_stay: float = 0.9,
+                 rng: RNGLike = 0) -> None:
+        super().__init__(n_max=n_max, holdout=holdout, p_stay=p_stay, rng=rng)
+        self.k = int(k)
+
+    def _fit_model(self, X, y, gen, final):
+        from sklearn.neighbors import KNeighborsClassifier
+
+        return KNeighborsClassifier(n_neighbors=min(self.k, y.size)).fit(X, y)
+
+    def _proba(self, model, X):
+        P = model.predict_proba(X)  # uniform weights: votes / k
+        out = np.zeros((X.shape[0], self.classes_.size))
+        out[:, model.classes_.astype(int)] = P
+        return out

@@ -1,0 +1,392 @@
+"""Velocity models of seed 001, eq. (10): ``(v_t, omega_t)`` from ``[l_{t-1}, l_t, r_{t-1}, r_t,
+v_{t-1}, omega_{t-1}]``.
+
+For each terrain two GP regressions (one per output; seed 001, footnote 2) learn how the drive
+implements the side commands ``l``, ``r``. Run open loop from a standing start (``v = omega = 0``)
+the predictions feed the next inputs, so no IMU is needed at prediction time (Sec. 4.1).
+
+Targets are interval averages: ``v_t`` and ``omega_t`` are the mean forward and yaw velocities
+between command ``t`` and command ``t + 1``, computed from the ground-truth poses; the pose then
+follows exactly as ``theta_{t+1} = theta_t + omega_t dt``, ``p_{t+1} = p_t + v_t dt
+[cos, sin](theta_t + omega_t dt / 2)``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from terragp._rng import RNGLike, as_generator
+from terragp.errors import InputError
+from terragp.logs import DriveLog, PoseSeries
+from terragp.motion._optim import bounded_lbfgs
+
+__all__ = [
+    "OutOfRangeWarning",
+    "VelocityDataset",
+    "yaw_from_quaternion",
+    "interval_velocities",
+    "drive_dataset",
+    "build_inputs",
+    "concat_datasets",
+    "GPVelocityModel",
+    "SVRVelocityModel",
+    "KinematicVelocityModel",
+    "fit_terrain_models",
+]
+
+
+class OutOfRangeWarning(UserWarning):
+    """Prediction inputs lie outside the range the model was trained on."""
+
+
+def yaw_from_quaternion(q: np.ndarray) -> np.ndarray:
+    """Yaw (rad) of ROS-order ``(x, y, z, w)`` quaternions (T, 4)."""
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def interval_velocities(pose: PoseSeries, stamp_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                         np.ndarray]:
+    """Mean forward and yaw velocity between consecutive ``stamp_ns`` from ground-truth poses.
+
+    Returns
+    -------
+    v : ndarray of shape (K - 1,)
+    omega : ndarray of shape (K - 1,)
+    pose_xyt : ndarray of shape (K, 3)
+        ``x, y, theta`` (theta unwrapped) at ``stamp_ns``.
+    """
+    tp = np.asarray(pose.stamp_ns, dtype=np.int64)
+    if tp.size < 2 or np.any(np.diff(tp) <= 0):
+        raise InputError("pose stamps must be at least two, strictly increasing")
+    t = np.asarray(stamp_ns, dtype=np.int64)
+    if np.any(np.diff(t) <= 0):
+        raise InputError("command stamps must increase strictly; sort the log or drop duplicates")
+    if t[0] < tp[0] or t[-1] > tp[-1]:
+        raise InputError(
+            "command stamps extend beyond the ground-truth poses "
+            f"({t[0]}..{t[-1]} ns vs {tp[0]}..{tp[-1]} ns); crop the commands to the pose span"
+        )
+    th = np.unwrap(yaw_from_quaternion(pose.orientation))
+    tf = (tp - tp[0]).astype(float)
+    tq = (t - tp[0]).astype(float)
+    x = np.interp(tq, tf, pose.position[:, 0])
+    y = np.interp(tq, tf, pose.position[:, 1])
+    theta = np.interp(tq, tf, th)
+    dt = np.diff(tq) * 1e-9
+    dth = np.diff(theta)
+    mid = theta[:-1] + 0.5 * dth
+    v = (np.diff(x) * np.cos(mid) + np.diff(y) * np.sin(mid)) / dt
+    omega = dth / dt
+    return v, omega, np.column_stack([x, y, theta])
+
+
+@dataclass(frozen=True)
+class VelocityDataset:
+    """One drive as regression data (eq. 10).
+
+    Attributes
+    ----------
+    X : ndarray of shape (K - 1, 6)
+        ``[l_{t-1}, l_t, r_{t-1}, r_t, v_{t-1}, omega_{t-1}]`` with ground-truth velocities.
+    Y : ndarray of shape (K - 1, 2)
+        ``[v_t, omega_t]``.
+    stamp_ns : ndarray of shape (K,)
+        Command stamps (the pose is known at each).
+    left, right : ndarray of shape (K - 1,)
+    dt_s : ndarray of shape (K - 1,)
+    pose_xyt : ndarray of shape (K, 3)
+    terrain : ndarray of shape (K - 1,) of str, or None
+    """
+
+    X: np.ndarray
+    Y: np.ndarray
+    stamp_ns: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    dt_s: np.ndarray
+    pose_xyt: np.ndarray
+    terrain: np.ndarray | None = None
+
+
+def build_inputs(left: np.ndarray, right: np.ndarray, v: np.ndarray, omega: np.ndarray
+                 ) -> np.ndarray:
+    """Eq. (10) inputs for every step, with a standing start before the first command."""
+    lp = np.concatenate([[0.0], left[:-1]])
+    rp = np.concatenate([[0.0], right[:-1]])
+    vp = np.concatenate([[0.0], v[:-1]])
+    wp = np.concatenate([[0.0], omega[:-1]])
+    return np.column_stack([lp, left, rp, right, vp, wp])  # seed 001, eq. (10)
+
+
+def drive_dataset(log: DriveLog, every: int = 1) -> VelocityDataset:
+    """Turn a drive log into eq. (10) regression data (keeping every ``every``-th command)."""
+    c = log.commands
+    t = np.asarray(c.stamp_ns, dtype=np.int64)[:: int(every)]
+    if t.size < 3:
+        raise InputError(f"a drive needs at least 3 commands, got {t.size}")
+    for name, arr in (("linear_x", c.linear_x), ("angular_z", c.angular_z)):
+        if not np.all(np.isfinite(np.asarray(arr, dtype=float))):
+            raise InputError(f"commands contain NaN or inf in {name}; clean the log first")
+    left, right = c.left_right(log.track_width_m)
+    left = left[:: int(every)]
+    right = right[:: int(every)]
+    v, omega, pose = interval_velocities(log.pose, t)
+    left, right = left[:-1], right[:-1]
+    X = build_inputs(left, right, v, omega)
+    terrain = None
+    if log.terrain is not None:
+        terrain = np.asarray(log.terrain)[:: int(every)][:-1]
+    return VelocityDataset(X=X, Y=np.column_stack([v, omega]), stamp_ns=t, left=left, right=right,
+                           dt_s=np.diff(t) * 1e-9, pose_xyt=pose, terrain=terrain)
+
+
+def concat_datasets(parts: list[VelocityDataset]) -> tuple[np.ndarray, np.ndarray]:
+    """Stack the ``X``, ``Y`` of several drives."""
+    if not parts:
+        raise InputError("no training drives given")
+    return np.vstack([p.X for p in parts]), np.vstack([p.Y for p in parts])
+
+
+def _check_xy(X: np.ndarray, Y: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    X = np.asarray(X, dtype=float)
+    if X.ndim != 2 or X.shape[1] != 6:
+        raise InputError(f"velocity inputs must be (N, 6) as in eq. (10), got shape {X.shape}")
+    if not np.all(np.isfinite(X)):
+        raise InputError("velocity inputs contain NaN or inf")
+    if Y is not None:
+        Y = np.asarray(Y, dtype=float)
+        if Y.shape != (X.shape[0], 2):
+            raise InputError(f"velocity targets must be (N, 2) = [v, omega], got {Y.shape}")
+        if not np.all(np.isfinite(Y)):
+            raise InputError("velocity targets contain NaN or inf")
+    return X, Y
+
+
+@dataclass
+class _Scaler:
+    mean: np.ndarray
+    scale: np.ndarray
+
+    @classmethod
+    def fit(cls, A: np.ndarray) -> _Scaler:
+        s = A.std(axis=0)
+        return cls(A.mean(axis=0), np.where(s > 1e-9, s, 1.0))
+
+    def __call__(self, A: np.ndarray) -> np.ndarray:
+        return (A - self.mean) / self.scale
+
+
+@dataclass
+class _RangeCheck:
+    lo: np.ndarray
+    hi: np.ndarray
+    margin: float = 0.05
+    warned: bool = field(default=False)
+
+    def check(self, X: np.ndarray, name: str) -> bool:
+        span = self.hi - self.lo
+        cmd = X[:, :4]
+        out = np.any((cmd < (self.lo - self.margin * span)[:4]) |
+                     (cmd > (self.hi + self.margin * span)[:4]))
+        if out and not self.warned:
+            warnings.warn(
+                f"commands outside the training range of the {name!r} velocity model "
+                f"(side speeds trained on [{self.lo[:4].min():.2f}, {self.hi[:4].max():.2f}] m/s): "
+                "predictions extrapolate and their GP variance grows; record training drives that "
+                "cover these commands",
+                OutOfRangeWarning,
+                stacklevel=3,
+            )
+            self.warned = True
+        return bool(out)
+
+
+class GPVelocityModel:
+    """Two GP regressions (``v`` and ``omega``) of one terrain, on eq. (10) inputs.
+
+    Inputs and outputs are standardised on the training data. Hyperparameters (signal variance,
+    length scale, noise) maximise the log marginal likelihood of the GP core on a subsample of
+    ``n_hyper`` cases (at most ``maxiter`` L-BFGS-B iterations); the final model conditions on up to ``n_max`` cases with those
+    hyperparameters fixed (seed 001 uses 1500 cases per model).
+
+    Parameters
+    ----------
+    name : str
+    n_max : int
+    n_hyper : int
+    rng : numpy Generator, int or None
+    """
+
+    def __init__(self, name: str = "model", n_max: int = 1500, n_hyper: int = 200,
+                 maxiter: int = 40, rng: RNGLike = 0) -> None:
+        self.name = name
+        self.maxiter = int(maxiter)
+        self.n_max = int(n_max)
+        self.n_hyper = int(n_hyper)
+        self.rng = rng
+
+    def fit(self, X: np.ndarray, Y: np.ndarray) -> GPVelocityModel:
+        from terragp.gp import GPRegressor
+        from terragp.gp.kernels import ConstantKernel, SquaredExponential
+
+        X, Y = _check_xy(X, Y)
+        if X.shape[0] < 10:
+            raise InputError(
+                f"terrain {self.name!r} has {X.shape[0]} training cases; at least 10 are needed. "
+                "Record a training drive on this terrain."
+            )
+        gen = as_generator(self.rng)
+        idx = np.arange(X.shape[0])
+        if idx.size > self.n_max:
+            idx = np.sort(gen.choice(idx, self.n_max, replace=False))
+        X, Y = X[idx], Y[idx]
+        self.x_scaler_ = _Scaler.fit(X)
+        self.y_scaler_ = _Scaler.fit(Y)
+        Xs, Ys = self.x_scaler_(X), self.y_scaler_(Y)
+        self.range_ = _RangeCheck(X.min(axis=0), X.max(axis=0))
+        sub = np.arange(Xs.shape[0])
+        if sub.size > self.n_hyper:
+            sub = np.sort(gen.choice(sub, self.n_hyper, replace=False))
+        self.models_ = []
+        for k in range(2):
+            hyper = GPRegressor(kernel=ConstantKernel(1.0) * SquaredExponential(np.full(6, 2.0)),
+                                noise_variance=0.05, optimizer=bounded_lbfgs(self.maxiter),
+                                random_state=0)
+            hyper.fit(Xs[sub], Ys[sub, k])
+            final = GPRegressor(kernel=hyper.kernel_, noise_variance=_noise_of(hyper),
+                                optimizer=None, random_state=0)
+            final.fit(Xs, Ys[:, k])
+            self.models_.append(final)
+        self.noise_var_ = np.array([_noise_of(m) for m in self.models_]) * self.y_scaler_.scale**2
+        self.n_train_ = int(Xs.shape[0])
+        return self
+
+    def predict(self, X: np.ndarray, return_var: bool = False, check_range: bool = True
+                ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Predict ``[v, omega]`` (M, 2); with ``return_var`` also the predictive variance of the
+        observations (latent variance plus noise), (M, 2)."""
+        X, _ = _check_xy(X)
+        if check_range:
+            self.range_.check(X, self.name)
+        Xs = self.x_scaler_(X)
+        mean = np.empty((X.shape[0], 2))
+        var = np.empty((X.shape[0], 2)) if return_var else None
+        for k, m in enumerate(self.models_):
+            if return_var:
+                mu, vk = m.predict(Xs, return_var=True)
+                var[:, k] = np.maximum(np.asarray(vk).ravel(), 0.0) * self.y_scaler_.scale[k] ** 2
+            else:
+                mu = m.predict(Xs)
+            mean[:, k] = np.asarray(mu).ravel() * self.y_scaler_.scale[k] + self.y_scaler_.mean[k]
+        if return_var:
+            return mean, var + self.noise_var_
+        return mean
+
+
+def _noise_of(reg) -> float:
+    """The fitted noise variance of a core GPRegressor (standardised units)."""
+    for attr in ("noise_variance_", "noise_variance"):
+        val = getattr(reg, attr, None)
+        if val is not None:
+            return float(val)
+    return 1e-2
+
+
+class SVRVelocityModel:
+    """Support-vector regressions of ``v`` and ``omega`` (RBF kernel; the paper's LibSVM
+    baseline, seed 001 Sec. 5.2). No predictive variance: :meth:`predict` returns zeros for it."""
+
+    def __init__(self, name: str = "model", n_max: int = 1500, C: float = 3.0, epsilon: float = 0.05,
+                 rng: RNGLike = 0) -> None:
+        self.name = name
+        self.n_max = int(n_max)
+        self.C = C
+        self.epsilon = epsilon
+        self.rng = rng
+
+    def fit(self, X: np.ndarray, Y: np.ndarray) -> SVRVelocityModel:
+        from sklearn.svm import SVR
+
+        X, Y = _check_xy(X, Y)
+        if X.shape[0] < 10:
+            raise InputError(f"terrain {self.name!r} has {X.shape[0]} training cases; at least 10 are needed")
+        gen = as_generator(self.rng)
+        idx = np.arange(X.shape[0])
+        if idx.size > self.n_max:
+            idx = np.sort(gen.choice(idx, self.n_max, replace=False))
+        X, Y = X[idx], Y[idx]
+        self.x_scaler_ = _Scaler.fit(X)
+        self.y_scaler_ = _Scaler.fit(Y)
+        self.range_ = _RangeCheck(X.min(axis=0), X.max(axis=0))
+        Xs, Ys = self.x_scaler_(X), self.y_scaler_(Y)
+        self.models_ = [SVR(kernel="rbf", C=self.C, epsilon=self.epsilon, gamma="scale").fit(Xs, Ys[:, k])
+                        for k in range(2)]
+        return self
+
+    def predict(self, X: np.ndarray, return_var: bool = False, check_range: bool = True):
+        X, _ = _check_xy(X)
+        if check_range:
+            self.range_.check(X, self.name)
+        Xs = self.x_scaler_(X)
+        mean = np.column_stack([m.predict(Xs) for m in self.models_]) * self.y_scaler_.scale + self.y_scaler_.mean
+        if return_var:
+            return mean, np.zeros_like(mean)
+        return mean
+
+
+class KinematicVelocityModel:
+    """The command-only kinematic baseline: the robot does exactly what it is told,
+    ``v_t = (l_t + r_t) / 2``, ``omega_t = (r_t - l_t) / b``."""
+
+    def __init__(self, track_width_m: float, name: str = "kinematic") -> None:
+        if not track_width_m > 0:
+            raise InputError(f"track_width_m must be positive, got {track_width_m}")
+        self.track_width_m = float(track_width_m)
+        self.name = name
+
+    def fit(self, X: np.ndarray | None = None, Y: np.ndarray | None = None) -> KinematicVelocityModel:
+        return self
+
+    def predict(self, X: np.ndarray, return_var: bool = False, check_range: bool = True):
+        X, _ = _check_xy(X)
+        mean = np.column_stack([0.5 * (X[:, 1] + X[:, 3]), (X[:, 3] - X[:, 1]) / self.track_width_m])
+        if return_var:
+            return mean, np.zeros_like(mean)
+        return mean
+
+
+def fit_terrain_models(
+    datasets: dict[str, tuple[np.ndarray, np.ndarray]],
+    kind: str = "gp",
+    n_max: int = 1500,
+    n_hyper: int = 200,
+    rng: RNGLike = 0,
+) -> dict[str, GPVelocityModel | SVRVelocityModel]:
+    """Fit one velocity model per terrain from ``{terrain: (X, Y)}``.
+
+    Raises :class:`InputError` naming any terrain without (enough) training data.
+    """
+    if not datasets:
+        raise InputError("no terrain training data given")
+    empty = [k for k, (X, _) in datasets.items() if np.asarray(X).shape[0] < 10]
+    if empty:
+        raise InputError(
+            f"terrain(s) {empty} have no (or fewer than 10) training cases; record a training "
+            "drive on each terrain or drop it from the terrain list"
+        )
+    gen = as_generator(rng)
+    out = {}
+    for name, (X, Y) in datasets.items():
+        seed = int(gen.integers(2**31))
+        if kind == "gp":
+            out[name] = GPVelocityModel(name, n_max=n_max, n_hyper=n_hyper, rng=seed).fit(X, Y)
+        elif kind == "svr":
+            out[name] = SVRVelocityModel(name, n_max=n_max, rng=seed).fit(X, Y)
+        else:
+            raise InputError(f"unknown velocity model kind {kind!r}; use 'gp' or 'svr'")
+    return out
