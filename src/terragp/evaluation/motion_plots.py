@@ -1,0 +1,167 @@
+"""Figures of the motion experiments (seed 001, Figs. 3-9). matplotlib (Agg) is imported lazily."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "plot_trajectory_ellipses",
+    "plot_trajectories",
+    "plot_velocities",
+    "plot_classification",
+    "plot_confusions",
+]
+
+_COLORS = {"field": "tab:red", "grass": "tab:green", "asphalt": "tab:gray"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _ellipse_xy(mean: np.ndarray, cov: np.ndarray, n_std: float = 2.0, n: int = 40) -> np.ndarray:
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    vals = np.maximum(vals, 0.0)
+    t = np.linspace(0, 2 * np.pi, n)
+    circle = np.stack([np.cos(t), np.sin(t)])
+    return (vecs @ (n_std * np.sqrt(vals)[:, None] * circle)).T + mean
+
+
+def plot_trajectory_ellipses(path: str | Path, true_xy: np.ndarray, mean: np.ndarray,
+                             cov: np.ndarray, every: int = 5, title: str = "") -> Path:
+    """Fig. 3: true (red) and predicted (green) trajectory with 2-sigma UKF error ellipses (blue)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 5))
+    ax.plot(true_xy[:, 0], true_xy[:, 1], "r-", label="true")
+    ax.plot(mean[:, 0], mean[:, 1], "g-", label="predicted (UKF mean)")
+    for k in range(0, mean.shape[0], every):
+        e = _ellipse_xy(mean[k, :2], cov[k, :2, :2])
+        ax.plot(e[:, 0], e[:, 1], "b-", lw=0.6, alpha=0.7)
+    ax.plot([], [], "b-", lw=0.6, label="2-sigma error ellipses")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_trajectories(path: str | Path, true_xy: np.ndarray, preds: dict[str, np.ndarray],
+                      title: str = "") -> Path:
+    """Fig. 5 / 8: the trajectories of all models against the truth."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 5))
+    ax.plot(true_xy[:, 0], true_xy[:, 1], "k-", lw=2.0, label="true")
+    for name, xy in preds.items():
+        ax.plot(xy[:, 0], xy[:, 1], "-", lw=1.0, label=name, color=_COLORS.get(name))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_velocities(path: str | Path, true_vw: np.ndarray, preds: dict[str, tuple[np.ndarray, np.ndarray]],
+                    title: str = "") -> Path:
+    """Fig. 4 / 7: translational and rotational velocity estimates with 2-sigma error bars.
+
+    ``preds`` maps a model name to ``(mean (K, 2), var (K, 2))``.
+    """
+    plt = _plt()
+    n = len(preds)
+    fig, axes = plt.subplots(2, n, figsize=(4 * n, 5), squeeze=False, sharex=True)
+    k = np.arange(true_vw.shape[0])
+    for j, (name, (m, v)) in enumerate(preds.items()):
+        for i, lab in enumerate(["v (m/s)", "omega (rad/s)"]):
+            ax = axes[i, j]
+            ax.plot(k, true_vw[:, i], "r.", ms=3, label="true")
+            ax.errorbar(k, m[:, i], yerr=2 * np.sqrt(np.maximum(v[:, i], 0)), fmt="g-", lw=0.8,
+                        elinewidth=0.5, ecolor="tab:blue", label=name)
+            ax.set_ylabel(lab)
+            if i == 0:
+                ax.set_title(name)
+            ax.legend(fontsize=7, loc="best")
+        axes[1, j].set_xlabel("test case")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_classification(path: str | Path, classes: list[str],
+                        runs: dict[str, dict[str, np.ndarray]], true_t_s: np.ndarray,
+                        true_terrain: np.ndarray, title: str = "") -> Path:
+    """Fig. 6 / 9: classifications and applied models over time, per approach.
+
+    ``runs`` maps an approach name to ``{"class_t_s", "class_filtered", "class_raw",
+    "step_t_s", "applied"}``.
+    """
+    plt = _plt()
+    idx = {c: i for i, c in enumerate(classes)}
+    fig, axes = plt.subplots(2 * len(runs), 1, figsize=(8, 2.2 * 2 * len(runs)), sharex=True)
+    axes = np.atleast_1d(axes)
+    tt = np.array([idx.get(str(c), -1) for c in true_terrain])
+    for r, (name, d) in enumerate(runs.items()):
+        ax = axes[2 * r]
+        ax.step(true_t_s, tt, "k-", where="post", lw=1.0, label="true terrain")
+        ax.plot(d["class_t_s"], [idx[c] for c in d["class_raw"]], "x", color="tab:orange", ms=5,
+                label="classifier")
+        ax.plot(d["class_t_s"], [idx[c] for c in d["class_filtered"]], "o", mfc="none",
+                color="tab:blue", ms=6, label="after Bayes filter")
+        ax.set_yticks(range(len(classes)), classes)
+        ax.set_title(f"{name}: classifications")
+        ax.legend(fontsize=7, loc="best")
+        ax = axes[2 * r + 1]
+        ax.step(true_t_s, tt, "k-", where="post", lw=1.0, label="true terrain")
+        ax.plot(d["step_t_s"], [idx[c] for c in d["applied"]], "s", color="tab:green", ms=3,
+                label="applied model")
+        ax.set_yticks(range(len(classes)), classes)
+        ax.set_title(f"{name}: applied models")
+        ax.legend(fontsize=7, loc="best")
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_confusions(path: str | Path, classes: list[str], mats: dict[str, np.ndarray],
+                    title: str = "") -> Path:
+    """Row-normalised confusion matrices side by side."""
+    plt = _plt()
+    n = len(mats)
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.6), squeeze=False)
+    for ax, (name, M) in zip(axes[0], mats.items()):
+        M = np.asarray(M, dtype=float)
+        R = M / np.maximum(M.sum(axis=1, keepdims=True), 1)
+        ax.imshow(R, vmin=0, vmax=1, cmap="Blues")
+        for i in range(R.shape[0]):
+            for j in range(R.shape[1]):
+                ax.text(j, i, f"{R[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                        color="white" if R[i, j] > 0.6 else "black")
+        ax.set_xticks(range(len(classes)), classes, rotation=45, ha="right", fontsize=7)
+        ax.set_yticks(range(len(classes)), classes, fontsize=7)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("predicted")
+    axes[0, 0].set_ylabel("true")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
