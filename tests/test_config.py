@@ -14,6 +14,7 @@ from terragp.config import (
     default_camera_extrinsic,
     dump_config,
     load_config,
+    override_config,
 )
 
 
@@ -99,3 +100,16 @@ def test_bad_matrix():
 def test_missing_file_says_how_to_make_one(tmp_path):
     with pytest.raises(FileNotFoundError, match="terragp config dump > my.yaml"):
         load_config(tmp_path / "my.yaml")
+
+
+def test_override_config():
+    cfg = override_config(Config(), {"topics.clouds": "/stereo/points2", "joy.button": 3,
+                                     "timing.odometry_tolerance_s": None})
+    assert cfg.topics.clouds == "/stereo/points2" and cfg.joy.button == 3
+    assert cfg.timing.odometry_tolerance_s == 0.1
+    with pytest.raises(ConfigError, match="unknown key 'topics.cloud'"):
+        override_config(Config(), {"topics.cloud": "/x"})
+    with pytest.raises(ConfigError, match="unknown key 'nope.x'"):
+        override_config(Config(), {"nope.x": 1})
+    with pytest.raises(ConfigError, match="joy.button must be an integer"):
+        override_config(Config(), {"joy.button": "3"})

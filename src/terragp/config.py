@@ -41,6 +41,7 @@ __all__ = [
     "dump_config",
     "config_from_dict",
     "config_to_dict",
+    "override_config",
     "default_camera_extrinsic",
 ]
 
@@ -352,6 +353,26 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
         return v
 
     return plain(dataclasses.asdict(cfg))
+
+
+def override_config(cfg: Config, overrides: dict[str, Any]) -> Config:
+    """A copy of ``cfg`` with dotted keys replaced, e.g. ``{"topics.clouds": "/stereo/points2",
+    "joy.button": 3}``; ``None`` values are skipped (a flag that was not given).
+
+    Raises
+    ------
+    ConfigError
+        Unknown key or a value of the wrong type.
+    """
+    data = config_to_dict(cfg)
+    for dotted, value in overrides.items():
+        if value is None:
+            continue
+        section, _, key = dotted.partition(".")
+        if section not in data or not key:
+            raise ConfigError(f"unknown key {dotted!r}; keys look like 'topics.clouds'")
+        data[section][key] = list(value) if isinstance(value, tuple) else value
+    return config_from_dict(data)
 
 
 def load_config(path: str | Path | None = None) -> Config:

@@ -72,3 +72,13 @@ def test_config_dump_rejects_typos(tmp_path, capsys):
     assert main(["config", "dump", "--config", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "unknown key 'joy.buton'; did you mean 'button'?" in err
+
+
+def test_bag_inspect_flags_override_config(tmp_path, capsys):
+    bag = plain.write_plain_demo(tmp_path / "demo", "sqlite3", cloud_topic="/stereo/points2")
+    cfg = tmp_path / "my.yaml"
+    cfg.write_text("topics:\n  clouds: /wrong\n")
+    assert main(["bag", "inspect", str(bag), "--config", str(cfg),
+                 "--clouds-topic", "/stereo/points2", "--json"]) == 0
+    roles = {r["role"]: r for r in json.loads(capsys.readouterr().out)["roles"]}
+    assert roles["clouds"]["status"] == "ok" and roles["clouds"]["topic"] == "/stereo/points2"

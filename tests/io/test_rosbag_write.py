@@ -17,6 +17,7 @@ from terragp.io import (
     PATH_TOPIC,
     PREDICTED_PATH_TOPIC,
     PREDICTED_POSE_TOPIC,
+    clouds_in_base_frame,
     read_demonstration_log,
     read_drive_log,
     write_demonstration_log,
@@ -260,3 +261,24 @@ def test_topics_follow_config(tmp_path):
         assert {c.topic for c in r.connections} == {"/stereo/points2", "/vo", "/pad", "/tf_static"}
     back = read_demonstration_log(out, cfg)
     assert back.imu is None and back.ground_truth is None and len(back.clouds) == 5
+
+
+def test_close_button_presses_stay_separate_events(tmp_path):
+    log = _demo_log(with_orientation=False)
+    st = log.odometry.stamp_ns
+    presses = np.array([st[5], st[5] + 20_000_000, st[5] + 40_000_000, st[5] + 40_000_000])
+    log2 = DemonstrationLog(log.clouds, log.odometry, log.imu, presses, log.camera_extrinsic)
+    out = write_demonstration_log(log2, tmp_path / "presses", "sqlite3")
+    back = read_demonstration_log(out)
+    np.testing.assert_array_equal(back.button_stamps_ns, np.unique(presses))
+
+
+def test_clouds_in_base_frame():
+    log = _demo_log(with_orientation=False)  # extrinsic: optical rotation, camera at (0.3, 0, 1.2)
+    one = PointCloudFrame(0, np.array([[0.0, 0.0, 2.0], [1.0, 0.5, 2.0]]))
+    log1 = DemonstrationLog([one, PointCloudFrame(1, np.zeros((1, 3)), "base_link")],
+                            log.odometry, None, np.zeros(0, np.int64), log.camera_extrinsic)
+    moved = clouds_in_base_frame(log1)
+    # 2 m along the optical axis = 2 m ahead; optical +x (right) = -y; optical +y (down) = -z
+    np.testing.assert_allclose(moved[0].points, [[2.3, 0.0, 1.2], [2.3, -1.0, 0.7]])
+    assert moved[0].frame_id == "base_link" and moved[1] is log1.clouds[1]

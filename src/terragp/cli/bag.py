@@ -7,6 +7,8 @@ import json
 import sys
 from dataclasses import asdict
 
+from terragp.cli.config import add_bag_config_arguments, config_from_args
+
 __all__ = ["register", "cmd_inspect"]
 
 
@@ -21,8 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "topic terragp would read for clouds, odometry, joystick, IMU and commands with the given "
         "config (defaults: `terragp config dump`).")
     insp.add_argument("bag", metavar="BAG", help="a ROS 1 .bag file or a ROS 2 bag folder")
-    insp.add_argument("--config", metavar="FILE", default=None,
-                      help="YAML config whose topic names to check (default: built-in defaults)")
+    add_bag_config_arguments(insp)
     insp.add_argument("--json", action="store_true", help="print the report as JSON")
     insp.set_defaults(func=cmd_inspect)
     bag.set_defaults(func=lambda args: (bag.print_help(), 2)[1])
@@ -30,10 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def cmd_inspect(args: argparse.Namespace) -> int:
     """Print :func:`terragp.io.inspect_bag`'s report; 0 on success."""
-    from terragp.config import load_config
     from terragp.io import inspect_bag
 
-    report = inspect_bag(args.bag, load_config(args.config))
+    report = inspect_bag(args.bag, config_from_args(args))
     if args.json:
         print(json.dumps(asdict(report), indent=2, default=str))
     else:

@@ -4,7 +4,45 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["register", "cmd_dump"]
+__all__ = ["register", "cmd_dump", "add_bag_config_arguments", "config_from_args"]
+
+# flag -> (dotted config key, type, help); shared by every command that reads a bag
+_BAG_FLAGS = (
+    ("--clouds-topic", "topics.clouds", str, "sensor_msgs/PointCloud2 topic"),
+    ("--odom-topic", "topics.odometry", str, "nav_msgs/Odometry topic"),
+    ("--imu-topic", "topics.imu", str, "sensor_msgs/Imu topic"),
+    ("--joy-topic", "topics.joy", str, "sensor_msgs/Joy topic"),
+    ("--cmd-topic", "topics.cmd", str, "geometry_msgs/Twist or TwistStamped topic"),
+    ("--joy-button", "joy.button", int, "index of the 'untraversable' joystick button"),
+    ("--odom-tolerance-s", "timing.odometry_tolerance_s", float,
+     "largest time between a cloud and the nearest odometry sample"),
+)
+
+
+def add_bag_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--config FILE`` and the topic/button/tolerance flags that override it.
+
+    Use with :func:`config_from_args` in a command that reads a bag::
+
+        add_bag_config_arguments(p)          # in register()
+        cfg = config_from_args(args)         # in the command
+    """
+    group = parser.add_argument_group("bag configuration (flags override --config)")
+    group.add_argument("--config", metavar="FILE", default=None,
+                       help="YAML config (write one with `terragp config dump > my.yaml`)")
+    for flag, key, typ, text in _BAG_FLAGS:
+        group.add_argument(flag, type=typ, default=None, metavar=typ.__name__.upper(),
+                           dest=f"cfg__{key.replace('.', '__')}", help=f"{text} ({key})")
+
+
+def config_from_args(args: argparse.Namespace):
+    """The :class:`~terragp.config.Config` from ``--config`` and the override flags."""
+    from terragp.config import load_config, override_config
+
+    cfg = load_config(getattr(args, "config", None))
+    overrides = {key: getattr(args, f"cfg__{key.replace('.', '__')}", None)
+                 for _, key, _, _ in _BAG_FLAGS}
+    return override_config(cfg, overrides)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -37,6 +37,7 @@ from terragp.logs import CommandSeries, DemonstrationLog, DriveLog, ImuSeries, P
 __all__ = [
     "open_bag",
     "read_demonstration_log",
+    "clouds_in_base_frame",
     "read_drive_log",
     "inspect_bag",
     "BagReport",
@@ -54,7 +55,7 @@ ODOMETRY_TYPES = ("nav_msgs/msg/Odometry",)
 IMU_TYPES = ("sensor_msgs/msg/Imu",)
 JOY_TYPES = ("sensor_msgs/msg/Joy",)
 COMMAND_TYPES = ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped")
-TF_TYPES = ("tf2_msgs/msg/TFMessage",)
+TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 
 _REINDEX_HINT = (
     "the bag may be truncated or corrupt (a recording that was killed?): try `rosbag reindex` "
@@ -535,6 +536,28 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
     return DemonstrationLog(clouds=frames, odometry=odometry, imu=imu_series,
                             button_stamps_ns=buttons, camera_extrinsic=extrinsic,
                             ground_truth=ground_truth, meta=meta)
+
+
+def clouds_in_base_frame(log: DemonstrationLog, base_frame: str = "base_link"
+                         ) -> list[PointCloudFrame]:
+    """The log's clouds moved into ``base_frame`` by ``log.camera_extrinsic``.
+
+    ``p_base = R p_camera + t`` with ``T_base_camera = [[R, t], [0, 1]]``; an optical-frame point
+    on the optical axis (0, 0, d) lands ahead of the robot. Clouds already in ``base_frame`` are
+    returned unchanged.
+    """
+    t = np.asarray(log.camera_extrinsic, dtype=float)
+    if t.shape != (4, 4):
+        raise ValueError(f"camera_extrinsic must be (4, 4), got {t.shape}")
+    rot, trans = t[:3, :3], t[:3, 3]
+    out = []
+    for c in log.clouds:
+        if c.frame_id == base_frame:
+            out.append(c)
+            continue
+        pts = np.asarray(c.points, dtype=float) @ rot.T + trans  # (N, 3)
+        out.append(PointCloudFrame(stamp_ns=c.stamp_ns, points=pts, frame_id=base_frame))
+    return out
 
 
 def read_drive_log(bag: str | Path, config: Config | None = None,

@@ -275,6 +275,8 @@ def write_demonstration_log(log: DemonstrationLog, path: str | Path, flavour: st
     """
     cfg = config or Config()
     tp = cfg.topics
+    if len(log.odometry.stamp_ns) == 0:
+        raise ValueError("the demonstration log has no odometry; nothing to anchor the bag on")
     w = _BagWriter(path, flavour, force, with_tf_types(grid_map_typestore(flavour)))
     ts = w.ts
     w.topic(tp.clouds, "sensor_msgs/msg/PointCloud2")
@@ -285,14 +287,18 @@ def write_demonstration_log(log: DemonstrationLog, path: str | Path, flavour: st
         _add_imu(w, tp.imu, log.imu)
     if log.ground_truth is not None and tp.ground_truth is not None:
         _add_pose_series(w, tp.ground_truth, log.ground_truth)
-    # Joystick: released at the start, pressed at each event, released 0.1 s later.
+    # Joystick: released at the start, pressed at each event, released 0.1 s later (or halfway
+    # to the next press, so that every press stays a rising edge).
     n_buttons = max(_JOY_BUTTONS_MIN, cfg.joy.button + 1)
     joy_cls = ts.types["sensor_msgs/msg/Joy"]
-    t0 = min([int(log.odometry.stamp_ns[0])] + [c.stamp_ns for c in log.clouds[:1]])
-    presses = np.sort(np.asarray(log.button_stamps_ns, dtype=np.int64))
+    presses = np.unique(np.asarray(log.button_stamps_ns, dtype=np.int64))
+    t0 = min([int(log.odometry.stamp_ns[0])] + [c.stamp_ns for c in log.clouds[:1]]
+             + [int(p) for p in presses[:1]])
     events = [(t0, 0)] if (presses.size == 0 or presses[0] > t0) else []
-    for s in presses:
-        events += [(int(s), 1), (int(s) + _JOY_RELEASE_NS, 0)]
+    for i, s in enumerate(presses):
+        hold = _JOY_RELEASE_NS if i + 1 == presses.size else min(
+            _JOY_RELEASE_NS, int(presses[i + 1] - s) // 2)
+        events += [(int(s), 1), (int(s) + max(hold, 1), 0)]
     w.topic(tp.joy, "sensor_msgs/msg/Joy")
     for seq, (stamp, state) in enumerate(events):
         buttons = np.zeros(n_buttons, dtype=np.int32)
