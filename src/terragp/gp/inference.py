@@ -7,9 +7,10 @@ A non-zero prior mean enters as in GPML: ``f = K a + m`` with ``a = K^-1 (f - m)
 
 Binary Newton iterations (RW Alg. 3.1) solve ``B z = r`` with ``B = I + W^1/2 K W^1/2`` either by
 a Cholesky factorisation per step (``solver="cholesky"``) or by conjugate gradients with products
-by the precomputed ``K`` (``solver="cg"``: O(N^2) per product, exact to a relative residual of
-``cg_tol``); ``"auto"`` uses CG for N >= 1500, falling back to Cholesky for a step where CG
-stalls. Either way the posterior is factorised once at the mode for the variance and the LML.
+by the precomputed ``K`` (``solver="cg"``: O(N^2) per product, to a relative residual of
+``cg_tol``), preconditioned by a rank-r pivoted-Cholesky approximation of ``K`` through the
+Woodbury identity (Gardner et al. 2018), warm-started from the previous step's solution;
+``"auto"`` uses CG for N >= 1500, falling back to Cholesky for a step where CG stalls. Either way the posterior is factorised once at the mode for the variance and the LML.
 """
 
 from __future__ import annotations
@@ -130,29 +131,66 @@ class LaplacePosterior:
 
 
 def _cg(matvec: Callable[[np.ndarray], np.ndarray], r: np.ndarray, x0: np.ndarray,
-        rtol: float, max_iter: int) -> tuple[np.ndarray, int, bool]:
-    """Conjugate gradients for an SPD operator; returns (x, n_matvec, converged)."""
+        rtol: float, max_iter: int,
+        precond: Callable[[np.ndarray], np.ndarray] | None = None) -> tuple[np.ndarray, int, bool]:
+    """(Preconditioned) conjugate gradients for an SPD operator; returns (x, n_matvec, ok)."""
     x = x0.copy()
     res = r - matvec(x)
     nm = 1
-    p = res.copy()
-    rs = float(res @ res)
+    z = precond(res) if precond is not None else res
+    p = z.copy()
+    rz = float(res @ z)
     target = (rtol * float(np.linalg.norm(r))) ** 2
-    if rs <= target:
-        return x, nm, True
     for _ in range(max_iter):
+        if float(res @ res) <= target:
+            return x, nm, True
         Ap = matvec(p)
         nm += 1
-        alpha = rs / float(p @ Ap)
+        alpha = rz / float(p @ Ap)
         x += alpha * p
         res -= alpha * Ap
-        rs_new = float(res @ res)
-        if rs_new <= target:
-            return x, nm, True
-        p *= rs_new / rs
-        p += res
-        rs = rs_new
-    return x, nm, False
+        z = precond(res) if precond is not None else res
+        rz_new = float(res @ z)
+        p *= rz_new / rz
+        p += z
+        rz = rz_new
+    return x, nm, bool(float(res @ res) <= target)
+
+
+def pivoted_cholesky(K: np.ndarray, rank: int, rel_tol: float = 1e-8) -> np.ndarray:
+    """Greedy pivoted Cholesky ``K ~ G G^T`` with ``G`` (N, r), r <= ``rank``.
+
+    Picks the largest remaining diagonal each step (Harbrecht et al. 2012); stops early when the
+    remaining trace falls below ``rel_tol`` of the total. Cost O(N r^2), reads r rows of K.
+    """
+    n = K.shape[0]
+    rank = min(rank, n)
+    d = np.array(np.diagonal(K), dtype=float)
+    total = float(d.sum())
+    GT = np.zeros((rank, n))  # rows are the columns of G: contiguous updates
+    for k in range(rank):
+        i = int(np.argmax(d))
+        if d[i] <= rel_tol * total / n:
+            return GT[:k].T
+        g = K[i, :] - GT[:k, i] @ GT[:k]  # K symmetric: row i is column i
+        g /= math.sqrt(d[i])
+        GT[k] = g
+        d -= g * g
+        d[i] = 0.0
+    return GT.T
+
+
+def _woodbury_preconditioner(G: np.ndarray, sW: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """``(I + W^1/2 G G^T W^1/2)^-1 v`` by the Woodbury identity, O(N r) per application."""
+    U = G * sW[:, None]  # [N, r]
+    S = U.T @ U  # [r, r]
+    S[np.diag_indices_from(S)] += 1.0
+    Ls, _ = cholesky(S, what="preconditioner I + U^T U")
+
+    def apply(v: np.ndarray) -> np.ndarray:
+        return v - U @ cho_solve(Ls, U.T @ v)
+
+    return apply
 
 
 def _factor_B(K: np.ndarray, sW: np.ndarray) -> tuple[np.ndarray, float]:
@@ -165,8 +203,8 @@ def _factor_B(K: np.ndarray, sW: np.ndarray) -> tuple[np.ndarray, float]:
 
 def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Likelihood, *,
                    a0: np.ndarray | None = None, tol: float = 1e-10, max_iter: int = 100,
-                   solver: str = "auto", cg_tol: float = 1e-9, max_cg: int | None = None
-                   ) -> LaplacePosterior:
+                   solver: str = "auto", cg_tol: float = 1e-9, max_cg: int | None = None,
+                   precond_rank: int = 300) -> LaplacePosterior:
     """Mode finding for binary Laplace GPC (RW Alg. 3.1) with a prior mean and a line search.
 
     Parameters
@@ -186,6 +224,12 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
         Newton iteration cap; reaching it issues a :class:`ConvergenceWarning`.
     solver : {"auto", "cholesky", "cg"}
         How the Newton systems are solved (see the module docstring).
+    cg_tol, max_cg : float, int
+        Relative residual and iteration cap of each CG solve (a solve that misses them falls
+        back to a Cholesky factorisation for that Newton step).
+    precond_rank : int
+        Rank of the pivoted-Cholesky approximation ``K ~ G G^T`` that preconditions CG through
+        ``I + W^1/2 G G^T W^1/2`` (Woodbury); 0 disables preconditioning.
 
     Returns
     -------
@@ -207,6 +251,7 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
         return -0.5 * float(a_ @ Ka_) + float(np.sum(likelihood.derivatives(y, f_)[0]))
 
     psi = psi_of(a, Ka)
+    G = pivoted_cholesky(K, precond_rank) if use_cg and precond_rank > 0 else None
     n_fact = 0
     z_prev = np.zeros(n)
     converged = False
@@ -224,7 +269,8 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
             def matvec(v, sW=sW):
                 return v + sW * (K @ (sW * v))
 
-            z, nm, ok = _cg(matvec, rhs, z_prev, cg_tol, max_cg)
+            prec = _woodbury_preconditioner(G, sW) if G is not None else None
+            z, nm, ok = _cg(matvec, rhs, z_prev, cg_tol, max_cg, prec)
             n_mv += nm
             if not ok:
                 z = None

@@ -63,14 +63,11 @@ def _sq_dist(X: np.ndarray, Y: np.ndarray | None) -> np.ndarray:
     """Squared Euclidean distances (N, M), in one buffer (no N x M temporaries)."""
     xx = np.einsum("ij,ij->i", X, X)
     if Y is None:
-        D = X @ X.T  # [N, N]
+        D = X @ X.T  # [N, N]; numpy computes X X^T with syrk: exactly symmetric
         D *= -2.0
         D += xx[:, None]
         D += xx[None, :]
         np.fill_diagonal(D, 0.0)
-        # Exact symmetry (BLAS rounding differs between the two triangles).
-        D += D.T
-        D *= 0.5
     else:
         yy = np.einsum("ij,ij->i", Y, Y)
         D = X @ Y.T  # [N, M]
