@@ -1,0 +1,217 @@
+"""The five terrain-assessment methods of seed 000 (Sec. III-C, V) behind one interface.
+
+=====================  ==================  ==============================================
+method                 representation      model
+=====================  ==================  ==============================================
+``gpc_height``         25 cell heights     GPC, log mean + SE-times-dot-product kernel
+``gpc_gestalt``        slope, rough, step  the same GPC
+``svm_height``         25 cell heights     RBF SVM, Platt probabilities
+``svm_gestalt``        slope, rough, step  RBF SVM, Platt probabilities
+``heuristic_gestalt``  slope, rough, step  GESTALT thresholds (found by grid search)
+=====================  ==================  ==============================================
+
+The GPC prior (Sec. III-C): ``m(x) = theta1 log(theta2 ||x||^2)`` and
+``k(xi, xj) = theta3 exp(-||xi - xj||^2 / (2 theta4)) xi.T xj`` make flat terrain (the origin)
+certainly traversable and rough terrain uncertain. Because both depend on the distance from the
+origin, inputs are scaled without centring: cell heights by one scalar (keeping the patch's
+geometry), GESTALT statistics per column, so that the training set's median ``||x||^2`` is 1.
+The SVMs use ``CalibratedClassifierCV(SVC(), ensemble=False)``: one RBF SVC on all the training
+data with a sigmoid fitted to cross-validated decision values (scikit-learn 1.9's replacement of
+the deprecated ``SVC(probability=True)``, the same Platt scaling). The heuristic scores a patch
+by ``s = max(slope / slope_max, step / step_max, roughness / roughness_max)`` and reports
+``p = clip(s / 2, 0, 1)``: untraversable (p > 0.5) exactly when a statistic exceeds its threshold,
+with GESTALT's linear "goodness" ramp in between.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from terragp.errors import InputError
+
+__all__ = [
+    "METHODS",
+    "REPRESENTATION",
+    "OriginScaler",
+    "HeuristicGestalt",
+    "make_estimator",
+    "TraversabilityClassifier",
+    "check_method",
+]
+
+METHODS = ("gpc_height", "gpc_gestalt", "svm_height", "svm_gestalt", "heuristic_gestalt")
+REPRESENTATION = {"gpc_height": "height", "gpc_gestalt": "gestalt", "svm_height": "height",
+                  "svm_gestalt": "gestalt", "heuristic_gestalt": "gestalt"}
+
+
+def check_method(method: str) -> str:
+    if method not in METHODS:
+        raise InputError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    return method
+
+
+@dataclass
+class OriginScaler:
+    """Scale inputs without centring so that the median squared norm is 1.
+
+    ``per_feature=False`` divides by one scalar (cell heights keep their shape);
+    ``per_feature=True`` first gives every column unit RMS about zero (GESTALT units differ).
+    """
+
+    per_feature: bool = False
+    scale_: np.ndarray | None = None
+
+    def fit(self, X: np.ndarray) -> OriginScaler:
+        X = np.asarray(X, dtype=float)
+        s = np.sqrt(np.mean(X**2, axis=0)) if self.per_feature else np.ones(X.shape[1])
+        s = np.where(s > 0, s, 1.0)
+        med = np.median(np.sum((X / s) ** 2, axis=1))
+        self.scale_ = s * np.sqrt(med if med > 0 else 1.0)
+        return self
+
+    def transform(self, X: np.ndarray) -> np.ndarray:
+        if self.scale_ is None:
+            raise InputError("OriginScaler is not fitted")
+        return np.asarray(X, dtype=float) / self.scale_
+
+
+class HeuristicGestalt:
+    """GESTALT's thresholds on slope (deg), roughness (m) and step (m) (seed 000, Sec. V).
+
+    ``p(untraversable) = clip(max_i(f_i / t_i) / 2, 0, 1)``.
+    """
+
+    def __init__(self, slope_max_deg: float = 20.0, roughness_max_m: float = 0.05,
+                 step_max_m: float = 0.25) -> None:
+        self.slope_max_deg = slope_max_deg
+        self.roughness_max_m = roughness_max_m
+        self.step_max_m = step_max_m
+
+    def thresholds(self) -> np.ndarray:
+        return np.array([self.slope_max_deg, self.roughness_max_m, self.step_max_m])
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> HeuristicGestalt:  # thresholds are chosen outside
+        return self
+
+    def score(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != 3:
+            raise InputError(f"the heuristic takes GESTALT statistics (N, 3), got {X.shape}")
+        return np.max(X / self.thresholds(), axis=1)
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        p = np.clip(0.5 * self.score(X), 0.0, 1.0)
+        return np.stack([1 - p, p], axis=1)
+
+
+def _lbfgs(maxiter: int):
+    """An L-BFGS-B optimiser for :class:`terragp.gp.GPClassifier` with an iteration cap."""
+    from scipy.optimize import minimize
+
+    def opt(obj, theta0, bounds):
+        res = minimize(obj, theta0, jac=True, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": int(maxiter)})
+        return res.x, float(res.fun)
+
+    return opt
+
+
+def make_estimator(method: str, params: dict, random_state: int = 0, lml: bool = False):
+    """An unfitted estimator of ``method`` with hyperparameters ``params``.
+
+    GPC ``params``: ``theta1..theta4`` (natural units, on origin-scaled inputs); with ``lml=True``
+    they are the optimiser's start and ``bounds`` (dict of (low, high)) its box. SVM: ``C``,
+    ``gamma`` (on standardised inputs). Heuristic: ``slope_max_deg``, ``roughness_max_m``,
+    ``step_max_m``.
+    """
+    check_method(method)
+    if method.startswith("gpc"):
+        from terragp.gp import GPClassifier, LogMean, berczi_kernel
+
+        b = params.get("bounds", {}) if lml else {}
+        fixed = "fixed"
+        kern = berczi_kernel(params["theta3"], params["theta4"],
+                             theta3_bounds=tuple(b.get("theta3", (1e-5, 1e5))) if lml else fixed,
+                             theta4_bounds=tuple(b.get("theta4", (1e-6, 1e6))) if lml else fixed)
+        mean = LogMean(params["theta1"], params["theta2"],
+                       theta1_bounds=tuple(b.get("theta1", (1e-4, 1e3))) if lml else fixed,
+                       theta2_bounds=tuple(b.get("theta2", (1e-6, 1e6))) if lml else fixed)
+        opt = _lbfgs(int(params.get("maxiter", 50))) if lml else None
+        return GPClassifier(kernel=kern, mean=mean, likelihood="logistic", optimizer=opt,
+                            random_state=random_state)
+    if method.startswith("svm"):
+        from sklearn.calibration import CalibratedClassifierCV
+        from sklearn.pipeline import make_pipeline
+        from sklearn.preprocessing import StandardScaler
+        from sklearn.svm import SVC
+
+        svc = make_pipeline(StandardScaler(), SVC(kernel="rbf", C=params["C"], gamma=params["gamma"]))
+        return CalibratedClassifierCV(svc, method="sigmoid", cv=5, ensemble=False)
+    return HeuristicGestalt(params["slope_max_deg"], params["roughness_max_m"], params["step_max_m"])
+
+
+def gpc_hyperparameters(est) -> dict:
+    """``theta1..theta4`` of a fitted :class:`terragp.gp.GPClassifier` with the seed-000 prior."""
+    k = est.kernel_
+    return {"theta1": float(est.mean_.theta1), "theta2": float(est.mean_.theta2),
+            "theta3": float(k.k1.k1.constant_value), "theta4": float(k.k1.k2.length_scale) ** 2}
+
+
+@dataclass
+class TraversabilityClassifier:
+    """One method with its input scaling: ``fit(X, y)``, ``predict_proba(X) -> p(untraversable)``.
+
+    Attributes
+    ----------
+    method : str
+        One of :data:`METHODS`.
+    params : dict
+        Hyperparameters (see :func:`make_estimator`).
+    lml : bool
+        GPC only: optimise the hyperparameters by the Laplace LML from ``params``.
+    """
+
+    method: str
+    params: dict
+    lml: bool = False
+    random_state: int = 0
+    scaler_: OriginScaler | None = None
+    estimator_: object = None
+    fitted_params_: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_method(self.method)
+
+    @property
+    def representation(self) -> str:
+        return REPRESENTATION[self.method]
+
+    def _prep(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        if X.ndim != 2 or not np.all(np.isfinite(X)):
+            raise InputError(f"{self.method} needs finite (N, D) features, got shape {X.shape}")
+        if self.method.startswith("gpc"):
+            return self.scaler_.transform(X)
+        return X
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> TraversabilityClassifier:
+        X = np.asarray(X, dtype=float)
+        y = np.asarray(y).astype(np.int64)
+        if np.unique(y).size < 2:
+            raise InputError(f"{self.method} needs both traversable and untraversable examples "
+                             "to train; the data holds one class only")
+        if self.method.startswith("gpc"):
+            self.scaler_ = OriginScaler(per_feature=self.representation == "gestalt").fit(X)
+        self.estimator_ = make_estimator(self.method, self.params, self.random_state, self.lml)
+        self.estimator_.fit(self._prep(X), y)
+        self.fitted_params_ = (gpc_hyperparameters(self.estimator_) if self.method.startswith("gpc")
+                               else dict(self.params))
+        return self
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Probability of untraversable, (N,)."""
+        if self.estimator_ is None:
+            raise InputError(f"the {self.method} classifier is not trained; call fit first")
+        return np.asarray(self.estimator_.predict_proba(self._prep(X)))[:, 1]

@@ -1,0 +1,445 @@
+"""Robot-centred cell-height patches and the labelled patch set of a demonstration (seed 000).
+
+Sec. III-A: "our representation bins a pointcloud acquired by the robot's sensors into a grid of
+cells centred at the robot ... we compute the median height of each cell and concatenate all of
+the cell heights into a vector (e.g., 25 cell heights)"; Sec. IV: "5 x 5 grid of cells (each with
+a sidelength of 0.25 metres) ... Only patches whose pointcloud density was above a specific
+threshold were used". Patches are aligned with the robot's heading, heights are relative to the
+robot's ground level (so flat ground is near the origin), and a patch is kept only if every cell
+holds at least ``min_points_per_cell`` points.
+
+:func:`build_patch_set` runs the whole terrain-modelling and labelling chain on a
+:class:`terragp.logs.DemonstrationLog` as a stream, frame by frame, as it would run on the robot:
+gravity-align each cloud (IMU roll and pitch), place it by the odometry, keep the last
+``history_frames`` clouds, and build the patch of every labelled pose from the clouds taken before
+it (the terrain under the robot was imaged on the way there, Fig. 4).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from terragp._outdir import check_output_file
+from terragp._progress import progress
+from terragp.errors import InputError
+from terragp.logs import DemonstrationLog
+from terragp.terrain.gestalt import gestalt_features
+from terragp.terrain.gravity import aligned_transforms, interpolate_poses
+from terragp.terrain.labels import BUTTON, LabelConfig, LabelledPoses, label_demonstration
+
+__all__ = [
+    "PatchConfig",
+    "PatchSet",
+    "extract_patches",
+    "build_patch_set",
+    "global_points",
+]
+
+
+@dataclass(frozen=True)
+class PatchConfig:
+    """Settings of the cell-height patch.
+
+    Attributes
+    ----------
+    n_cells : int
+        Cells per side (the paper: 5).
+    cell_size_m : float
+        Cell side (the paper: 0.25 m).
+    min_points_per_cell : int
+        Density threshold: a patch with a cell holding fewer points is dropped (and counted).
+    ground_offset_m : float
+        Height of the pose frame above the ground when the robot stands on flat ground: cell
+        heights are relative to ``pose z - ground_offset_m`` (0 for a ``base_link`` at ground
+        level, e.g. about 0.7 m for a lidar frame on a Husky).
+    history_frames : int
+        Clouds kept in the rolling local map (50 frames of 15 cm cover 7.5 m of travel).
+    height_reference : {"support", "pose"}
+        What "relative to the robot" is measured from. ``"support"`` (default): the median of
+        the patch's border cells, where the wheels of a robot standing there rest; the same rule
+        for driven poses, poses added ahead of a press and map poses, and free of odometry height
+        drift. ``"pose"``: the pose's own height minus ``ground_offset_m``; poses added ahead of a
+        press then keep the press pose's height, so a hill ahead shows as large offsets.
+    """
+
+    n_cells: int = 5
+    cell_size_m: float = 0.25
+    min_points_per_cell: int = 3
+    ground_offset_m: float = 0.0
+    history_frames: int = 50
+    height_reference: str = "support"
+
+    def __post_init__(self) -> None:
+        if self.height_reference not in ("support", "pose"):
+            raise InputError(f"height_reference={self.height_reference!r}; expected 'support' "
+                             "or 'pose'")
+        if self.n_cells < 2 or self.cell_size_m <= 0:
+            raise InputError(
+                f"n_cells={self.n_cells} must be >= 2 and cell_size_m={self.cell_size_m} > 0"
+            )
+        if self.min_points_per_cell < 1:
+            raise InputError(f"min_points_per_cell={self.min_points_per_cell} must be >= 1")
+        if self.history_frames < 1:
+            raise InputError(f"history_frames={self.history_frames} must be >= 1")
+
+    @property
+    def half_m(self) -> float:
+        return 0.5 * self.n_cells * self.cell_size_m
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _check_points(points: np.ndarray, what: str = "points") -> np.ndarray:
+    P = np.asarray(points, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise InputError(f"{what} must have shape (N, 3), got {P.shape}")
+    return P[np.all(np.isfinite(P), axis=1)]
+
+
+def extract_patches(points: np.ndarray, position: np.ndarray, yaw: np.ndarray,
+                    config: PatchConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Cell-height patches of robot poses in a gravity-aligned cloud.
+
+    Parameters
+    ----------
+    points : ndarray of shape (M, 3)
+        Gravity-aligned points in the poses' frame (non-finite rows are ignored).
+    position : ndarray of shape (P, 3)
+        Pose positions; heights are relative to ``z - config.ground_offset_m``.
+    yaw : ndarray of shape (P,)
+        Headings: cell rows run along the heading (rear to front), columns from right to left.
+    config : PatchConfig, optional
+
+    Returns
+    -------
+    heights : ndarray of shape (P, n*n)
+        Median height of each cell relative to the robot (see ``PatchConfig.height_reference``);
+        NaN where a cell holds fewer than ``min_points_per_cell`` points.
+    counts : ndarray of shape (P, n*n), int
+        Points per cell.
+
+    Raises
+    ------
+    InputError
+        If ``points`` is empty or all non-finite, or shapes disagree.
+    """
+    cfg = config or PatchConfig()
+    P = _check_points(points)
+    pos = np.atleast_2d(np.asarray(position, dtype=float))
+    yw = np.atleast_1d(np.asarray(yaw, dtype=float))
+    if pos.shape[1] != 3 or yw.shape != (pos.shape[0],):
+        raise InputError(f"position must be (P, 3) and yaw (P,), got {pos.shape} and {yw.shape}")
+    if P.shape[0] == 0:
+        raise InputError("the cloud holds no finite points (empty or all NaN); check the point "
+                         "cloud topic and its fields")
+    n, cell, half = cfg.n_cells, cfg.cell_size_m, cfg.half_m
+    nn = n * n
+    heights = np.full((pos.shape[0], nn), np.nan)
+    counts = np.zeros((pos.shape[0], nn), dtype=np.int64)
+    r = half * np.sqrt(2.0)
+    # sort by x once so each pose only scans the points in its x range
+    order = np.argsort(P[:, 0], kind="stable")
+    Ps = P[order]
+    xs = Ps[:, 0]
+    for k in range(pos.shape[0]):
+        x, y, z = pos[k]
+        a, b = np.searchsorted(xs, [x - r, x + r])
+        Q = Ps[a:b]
+        Q = Q[np.abs(Q[:, 1] - y) < r]
+        if Q.shape[0] == 0:
+            continue
+        c, s = np.cos(yw[k]), np.sin(yw[k])
+        dx, dy = Q[:, 0] - x, Q[:, 1] - y
+        u = c * dx + s * dy  # forward
+        v = -s * dx + c * dy  # left
+        inn = (np.abs(u) < half) & (np.abs(v) < half)
+        if not inn.any():
+            continue
+        i = np.minimum(((u[inn] + half) / cell).astype(np.intp), n - 1)
+        j = np.minimum(((v[inn] + half) / cell).astype(np.intp), n - 1)
+        cid = i * n + j
+        zz = Q[inn, 2]
+        zmin = zz.min()
+        span = zz.max() - zmin + 1e-9
+        zs = zz[np.argsort(cid + 0.999 * (zz - zmin) / span)]  # by cell, then by height
+        cnt = np.bincount(cid, minlength=nn)
+        start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        ok = cnt >= cfg.min_points_per_cell
+        lo = start[ok] + (cnt[ok] - 1) // 2
+        hi = start[ok] + cnt[ok] // 2
+        ref = z - cfg.ground_offset_m
+        heights[k, ok] = 0.5 * (zs[lo] + zs[hi]) - ref  # median of the cell, seed 000 Sec. III-A
+        counts[k] = cnt
+    if cfg.height_reference == "support":
+        ring = np.ones((n, n), dtype=bool)
+        ring[1:-1, 1:-1] = False
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rings stay NaN
+            support = np.nanmedian(heights[:, ring.ravel()], axis=1)
+        heights = heights - support[:, None]
+    return heights, counts
+
+
+@dataclass
+class PatchSet:
+    """A labelled patch set: cell heights, GESTALT statistics, labels and provenance.
+
+    Attributes
+    ----------
+    heights : ndarray of shape (N, n*n)
+        Cell-height representation (m, relative to the robot).
+    gestalt : ndarray of shape (N, 3)
+        Slope (deg), roughness (m), step (m).
+    untraversable : ndarray of shape (N,), bool
+        Demonstration label (1 = untraversable, the positive class).
+    stamp_ns, position, yaw, source, press_index, ahead_m, n_points
+        Per patch: when, where (estimated ``odom``), how it was labelled, points in the patch.
+    gt_untraversable : ndarray of shape (N,), int8
+        Simulator ground truth of the labelled pose (1/0), -1 where unknown (real logs).
+    config : dict
+        Patch and label settings.
+    counts : dict
+        Candidate poses and why patches were dropped.
+    meta : dict
+        Timing (``frames_per_s``), skipped presses, source of the log.
+    """
+
+    heights: np.ndarray
+    gestalt: np.ndarray
+    untraversable: np.ndarray
+    stamp_ns: np.ndarray
+    position: np.ndarray
+    yaw: np.ndarray
+    source: np.ndarray
+    press_index: np.ndarray
+    ahead_m: np.ndarray
+    n_points: np.ndarray
+    gt_untraversable: np.ndarray
+    config: dict = field(default_factory=dict)
+    counts: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.untraversable.size)
+
+    @property
+    def y(self) -> np.ndarray:
+        """Integer labels, 1 = untraversable."""
+        return self.untraversable.astype(np.int64)
+
+    def features(self, representation: str) -> np.ndarray:
+        """``"height"`` (cell heights) or ``"gestalt"``."""
+        if representation == "height":
+            return self.heights
+        if representation == "gestalt":
+            return self.gestalt
+        raise InputError(f"unknown representation {representation!r}; expected 'height' or "
+                         "'gestalt'")
+
+    _ARRAYS = ("heights", "gestalt", "untraversable", "stamp_ns", "position", "yaw", "source",
+               "press_index", "ahead_m", "n_points", "gt_untraversable")
+
+    def save(self, path: str | Path, force: bool = False) -> Path:
+        """Write an ``.npz`` (no pickle; dictionaries as JSON)."""
+        p = check_output_file(path, force)
+        arrays = {k: getattr(self, k) for k in self._ARRAYS}
+        info = json.dumps({"config": self.config, "counts": self.counts, "meta": self.meta})
+        with open(p, "wb") as fh:
+            np.savez_compressed(fh, __info__=np.array(info), format=np.array("terragp.patchset/1"),
+                                **arrays)
+        return p
+
+    @classmethod
+    def load(cls, path: str | Path) -> PatchSet:
+        p = Path(path)
+        if not p.exists():
+            raise FileNotFoundError(f"patch set {p} does not exist; build it with "
+                                    "`terragp traversability patches`")
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                if str(z["format"]) != "terragp.patchset/1":
+                    raise InputError(f"{p} is not a terragp patch set (format {z['format']})")
+                info = json.loads(str(z["__info__"]))
+                arrays = {k: z[k] for k in cls._ARRAYS}
+        except (KeyError, ValueError, OSError) as err:
+            if isinstance(err, InputError):
+                raise
+            raise InputError(f"{p} is not a readable terragp patch set: {err}") from err
+        return cls(**arrays, config=info["config"], counts=info["counts"], meta=info["meta"])
+
+
+def _frame_points(log: DemonstrationLog) -> tuple[list[np.ndarray], np.ndarray, int]:
+    pts, stamps, n_empty = [], [], 0
+    for fr in log.clouds:
+        P = np.asarray(fr.points, dtype=float)
+        if P.ndim != 2 or P.shape[1] != 3:
+            raise InputError(f"cloud at {fr.stamp_ns} ns has shape {P.shape}; expected (N, 3)")
+        P = P[np.all(np.isfinite(P), axis=1)]
+        if P.shape[0] == 0:
+            n_empty += 1
+            continue
+        pts.append(P)
+        stamps.append(int(fr.stamp_ns))
+    return pts, np.asarray(stamps, dtype=np.int64), n_empty
+
+
+def global_points(log: DemonstrationLog, max_range_m: float | None = None) -> np.ndarray:
+    """All clouds of a log, gravity-aligned and placed in ``odom`` by the odometry, (M, 3)."""
+    pts, stamps, _ = _frame_points(log)
+    if not pts:
+        raise InputError("the log holds no finite points in any cloud (empty or all NaN)")
+    T = aligned_transforms(log.odometry, log.imu, stamps) @ np.asarray(log.camera_extrinsic)
+    out = []
+    for P, Tk in zip(pts, T):
+        if max_range_m is not None:
+            P = P[np.linalg.norm(P, axis=1) <= max_range_m]
+        out.append(P @ Tk[:3, :3].T + Tk[:3, 3])
+    return np.concatenate(out, axis=0)
+
+
+def _ground_truth(log: DemonstrationLog, lab: LabelledPoses, keep: np.ndarray, arena) -> np.ndarray:
+    gt = np.full(keep.size, -1, dtype=np.int8)
+    if arena is None or log.ground_truth is None or keep.size == 0:
+        return gt
+    st = lab.stamp_ns[keep]
+    pos, yaw = interpolate_poses(log.ground_truth, st)
+    ahead = lab.ahead_m[keep]
+    pos[:, 0] += ahead * np.cos(yaw)
+    pos[:, 1] += ahead * np.sin(yaw)
+    a = arena.assess(pos[:, 0], pos[:, 1], yaw)
+    return (~a.traversable).astype(np.int8)
+
+
+def build_patch_set(log: DemonstrationLog, patch_config: PatchConfig | None = None,
+                    label_config: LabelConfig | None = None, arena=None,
+                    show_progress: bool = True) -> PatchSet:
+    """Labelled cell-height and GESTALT patches of a demonstration log.
+
+    Parameters
+    ----------
+    log : DemonstrationLog
+        Clouds (any frame, mapped to ``base_link`` by ``camera_extrinsic``), odometry, IMU and
+        button presses.
+    patch_config, label_config : optional
+    arena : terragp.sim.Arena, optional
+        The simulated world, to attach the ground truth of each labelled pose (rebuilt from the
+        log's ``meta`` when omitted and the log is simulated).
+    show_progress : bool
+
+    Returns
+    -------
+    PatchSet
+        ``counts`` holds the candidate poses, kept patches and drops by reason
+        (``no_cloud_before_pose``, ``outside_clouds``, ``below_density``), empty clouds, and
+        ``meta`` the skipped presses, presses that gave no patch and the extraction
+        ``frames_per_s``.
+
+    Raises
+    ------
+    InputError
+        If no cloud of the log holds a finite point, or the odometry is unusable.
+    """
+    pcfg = patch_config or PatchConfig()
+    lcfg = label_config or LabelConfig()
+    pts, f_stamps, n_empty = _frame_points(log)
+    if not pts:
+        raise InputError(f"all {len(log.clouds)} clouds of the log are empty or all NaN; nothing "
+                         "to build patches from (check the point cloud topic)")
+    if np.any(np.diff(f_stamps) < 0):
+        order = np.argsort(f_stamps, kind="stable")
+        pts = [pts[i] for i in order]
+        f_stamps = f_stamps[order]
+    lab = label_demonstration(log.odometry, log.button_stamps_ns, lcfg)
+    nn = pcfg.n_cells**2
+    P = len(lab)
+    heights = np.full((P, nn), np.nan)
+    cnts = np.zeros((P, nn), dtype=np.int64)
+    no_cloud = lab.stamp_ns < f_stamps[0]
+    # frame k serves the poses stamped in [stamp_k, stamp_k+1)
+    slot = np.searchsorted(f_stamps, lab.stamp_ns, side="right") - 1
+    bounds = np.searchsorted(slot, np.arange(len(pts) + 1), side="left")
+    t0 = time.perf_counter()
+    T = aligned_transforms(log.odometry, log.imu, f_stamps) @ np.asarray(log.camera_extrinsic)
+    buf: deque[np.ndarray] = deque(maxlen=pcfg.history_frames)
+    boxes = np.zeros((len(pts), 4))  # xmin, ymin, xmax, ymax of each placed cloud
+    r = pcfg.half_m * np.sqrt(2.0)
+    frames = range(len(pts))
+    for k in progress(frames, desc="patches", total=len(pts)) if show_progress else frames:
+        Tk = T[k]
+        G = pts[k] @ Tk[:3, :3].T + Tk[:3, 3]  # gravity-aligned, placed in odom by the odometry
+        buf.append(G)
+        boxes[k, :2] = G[:, :2].min(axis=0)
+        boxes[k, 2:] = G[:, :2].max(axis=0)
+        a, b = bounds[k], bounds[k + 1]
+        if b > a:
+            lo = lab.position[a:b, :2].min(axis=0) - r
+            hi = lab.position[a:b, :2].max(axis=0) + r
+            bx = boxes[k + 1 - len(buf):k + 1]
+            overlap = ((bx[:, 2] >= lo[0]) & (bx[:, 3] >= lo[1]) & (bx[:, 0] <= hi[0])
+                       & (bx[:, 1] <= hi[1]))
+            parts = []
+            for Gf in (g for g, o in zip(buf, overlap) if o):  # clouds overlapping the patches
+                m = ((Gf[:, 0] >= lo[0]) & (Gf[:, 0] <= hi[0]) & (Gf[:, 1] >= lo[1])
+                     & (Gf[:, 1] <= hi[1]))
+                parts.append(Gf[m])
+            local = np.concatenate(parts, axis=0) if parts else np.zeros((0, 3))
+            if local.shape[0]:
+                h, c = extract_patches(local, lab.position[a:b], lab.yaw[a:b], pcfg)
+                heights[a:b], cnts[a:b] = h, c
+    dt_loop = time.perf_counter() - t0
+    total = cnts.sum(axis=1)
+    complete = np.all(np.isfinite(heights), axis=1)
+    keep = complete & ~no_cloud
+    counts = {
+        "candidate_poses": int(P),
+        "candidate_driven": int(np.sum(lab.source != BUTTON)),
+        "candidate_button": int(np.sum(lab.source == BUTTON)),
+        "kept": int(keep.sum()),
+        "dropped_no_cloud_before_pose": int(no_cloud.sum()),
+        "dropped_outside_clouds": int(np.sum(~no_cloud & (total == 0))),
+        "dropped_below_density": int(np.sum(~no_cloud & (total > 0) & ~complete)),
+        "empty_clouds": int(n_empty),
+        "frames": len(pts),
+    }
+    presses = np.asarray(log.button_stamps_ns).ravel()
+    kept_per_press = [int(np.sum(keep & (lab.press_index == i))) for i in range(presses.size)]
+    skipped_idx = {d["index"] for d in lab.skipped_presses}
+    no_patch = [i for i, c in enumerate(kept_per_press) if c == 0 and i not in skipped_idx]
+    if arena is None:
+        from terragp.sim.arena_drive import arena_from_log  # simulated logs only
+
+        arena = arena_from_log(log)
+    idx = np.flatnonzero(keep)
+    H = heights[idx]
+    meta = {
+        "frames_per_s": float(len(pts) / dt_loop) if dt_loop > 0 else float("inf"),
+        "extraction_s": float(dt_loop),
+        "skipped_presses": lab.skipped_presses,
+        "presses_without_patches": no_patch,
+        "kept_per_press": kept_per_press,
+        "log_source": str(log.meta.get("source", "unknown")) if isinstance(log.meta, dict) else "unknown",
+    }
+    return PatchSet(
+        heights=H,
+        gestalt=gestalt_features(H, pcfg.cell_size_m) if H.size else np.zeros((0, 3)),
+        untraversable=lab.untraversable[idx],
+        stamp_ns=lab.stamp_ns[idx],
+        position=lab.position[idx],
+        yaw=lab.yaw[idx],
+        source=lab.source[idx],
+        press_index=lab.press_index[idx],
+        ahead_m=lab.ahead_m[idx],
+        n_points=total[idx],
+        gt_untraversable=_ground_truth(log, lab, idx, arena),
+        config={"patch": pcfg.to_dict(), "label": lcfg.to_dict()},
+        counts=counts,
+        meta=meta,
+    )
