@@ -63,8 +63,8 @@ DATA ascii
 
 def test_hand_written_pcd_binary_with_padding_fields(tmp_path):
     # PCL's PointXYZ layout written with a padding field "_": x, y, z, _ (float32 each)
-    head = ("VERSION 0.7\nFIELDS x y z _\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
-            "WIDTH 4\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA binary\n").encode()
+    head = (b"VERSION 0.7\nFIELDS x y z _\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+            b"WIDTH 4\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA binary\n")
     body = b"".join(struct.pack("<4f", *p, 0.0) for p in PTS)
     (tmp_path / "b.pcd").write_bytes(head + body)
     np.testing.assert_allclose(read_points(tmp_path / "b.pcd"), PTS.astype(np.float32))
@@ -91,8 +91,8 @@ def test_pcd_binary_compressed(tmp_path):
     rest = b"".join(pts[:, i].astype("<f4").tobytes() for i in (1, 2))
     # ctrl 7 << 5: length 7 + extra byte (3) + 2 = 12; distance byte 3 -> offset 4
     comp = bytes([3]) + x_bytes[:4] + bytes([7 << 5, 3, 3]) + _lzf_literal(rest)
-    head = ("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 4\nHEIGHT 1\n"
-            "POINTS 4\nDATA binary_compressed\n").encode()
+    head = (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 4\nHEIGHT 1\n"
+            b"POINTS 4\nDATA binary_compressed\n")
     (tmp_path / "c.pcd").write_bytes(head + struct.pack("<II", len(comp), 48) + comp)
     np.testing.assert_allclose(read_points(tmp_path / "c.pcd"), pts.astype(np.float32))
     (tmp_path / "t.pcd").write_bytes(head + struct.pack("<II", len(comp), 48) + comp[:-3])

@@ -32,7 +32,14 @@ import numpy as np
 from terragp.config import Config
 from terragp.errors import LogReadError
 from terragp.io.ros_msgs import pointcloud2_to_xyz, require_rosbags, stamp_of
-from terragp.logs import CommandSeries, DemonstrationLog, DriveLog, ImuSeries, PointCloudFrame, PoseSeries
+from terragp.logs import (
+    CommandSeries,
+    DemonstrationLog,
+    DriveLog,
+    ImuSeries,
+    PointCloudFrame,
+    PoseSeries,
+)
 
 __all__ = [
     "open_bag",
@@ -93,7 +100,7 @@ def _flavour_of(path: Path) -> str:
 
         meta = yaml.safe_load((path / "metadata.yaml").read_text(encoding="utf-8"))
         return str(meta["rosbag2_bagfile_information"]["storage_identifier"])
-    except Exception:  # noqa: BLE001 - only a label for reports
+    except Exception:  # only a label for reports: never fail on it
         return "ros2"
 
 
@@ -119,14 +126,14 @@ def open_bag(bag: str | Path) -> Iterator[Any]:
         reader.open()
     except LogReadError:
         raise
-    except Exception as err:  # noqa: BLE001 - rosbags raises many types on a damaged file
+    except Exception as err:  # rosbags raises many error types on a damaged file
         raise LogReadError(f"cannot open bag {path}: {err}; {_REINDEX_HINT}") from err
     try:
         yield reader
     finally:
         try:
             reader.close()
-        except Exception:  # noqa: BLE001 - closing a damaged bag must not mask the first error
+        except Exception:  # closing a damaged bag must not mask the first error
             pass
 
 
@@ -172,7 +179,7 @@ def _iterate(reader: Any, bag: Path, handlers: dict[str, Callable[[Any, int], No
             counts[conn.topic] += 1
     except LogReadError:
         raise
-    except Exception as err:  # noqa: BLE001 - rosbags/sqlite/mcap errors on damaged data
+    except Exception as err:  # rosbags, sqlite3 and mcap errors on damaged data
         raise LogReadError(f"{bag}: cannot read messages: {err}; {_REINDEX_HINT}") from err
     return counts
 
@@ -749,7 +756,7 @@ def inspect_bag(bag: str | Path, config: Config | None = None) -> BagReport:
                 counts[k] += 1
                 first.setdefault(k, int(t_ns))
                 last[k] = int(t_ns)
-        except Exception as err:  # noqa: BLE001 - damaged data
+        except Exception as err:  # damaged data
             raise LogReadError(f"{path}: cannot read messages: {err}; {_REINDEX_HINT}") from err
     topics = []
     for k in sorted(keys):

@@ -124,7 +124,13 @@ class _BagWriter:
 
     def _write_into(self, target: Path) -> None:
         from rosbags.interfaces import (
-            Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime)
+            Qos,
+            QosDurability,
+            QosHistory,
+            QosLiveliness,
+            QosReliability,
+            QosTime,
+        )
 
         order = sorted(self.messages, key=lambda m: (m[0], m[1]))
         if self.flavour == "ros1":

@@ -58,7 +58,7 @@ class RosbagsNotInstalledError(TerragpError, ImportError):
 def require_rosbags() -> None:
     """Import ``rosbags`` or raise :class:`RosbagsNotInstalledError` naming the install command."""
     try:
-        import rosbags  # noqa: F401
+        import rosbags
         import rosbags.highlevel  # noqa: F401
     except ImportError as err:
         raise RosbagsNotInstalledError(
