@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from terragp.config import CameraConfig, Config, JoyConfig, MotionConfig, TopicsConfig
 from terragp.errors import LogReadError
@@ -238,3 +240,44 @@ def test_missing_rosbags_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "rosbags.highlevel", None)
     with pytest.raises(RosbagsNotInstalledError, match=r'pip install "terragp\[ros\]"'):
         require_rosbags()
+
+
+# ------------------------------------------------------------------ property: any layout
+
+@settings(max_examples=40, deadline=None)
+@given(order=st.permutations(["x", "y", "z", "intensity"]),
+       xyz_double=st.booleans(), big=st.booleans(), pad=st.integers(0, 9),
+       height=st.integers(1, 3), row_pad=st.integers(0, 7), seed=st.integers(0, 2**16))
+def test_pointcloud2_any_layout_decodes(order, xyz_double, big, pad, height, row_pad, seed):
+    """Fields in any order and type, padding between them and at row ends, either byte order:
+    the decoded x, y, z equal the encoded ones (reference: a per-point struct loop)."""
+    import struct
+
+    rng = np.random.default_rng(seed)
+    width = 4
+    pts = rng.normal(size=(height * width, 3)).astype(np.float32).astype(float)
+    pts[rng.random(len(pts)) < 0.2, 0] = np.nan  # some "no return" points
+    types = {c: (8 if xyz_double else 7) for c in "xyz"}
+    types["intensity"] = 2  # uint8
+    size = {7: 4, 8: 8, 2: 1}
+    fmt = {7: "f", 8: "d", 2: "B"}
+    offsets, off = {}, 0
+    for name in order:
+        offsets[name] = off
+        off += size[types[name]] + pad
+    step = off
+    row_step = width * step + row_pad
+    e = ">" if big else "<"
+    raw = bytearray(row_step * height)
+    for i, p in enumerate(pts):
+        r, c = divmod(i, width)
+        base = r * row_step + c * step
+        vals = {"x": p[0], "y": p[1], "z": p[2], "intensity": 200}
+        for name in order:
+            struct.pack_into(e + fmt[types[name]], raw, base + offsets[name], vals[name])
+    msg = _cloud_msg(np.frombuffer(bytes(raw), dtype=np.uint8),
+                     [(n, offsets[n], types[n]) for n in order], step, width=width,
+                     height=height, row_step=row_step, bigendian=big, dense=False)
+    got = pointcloud2_to_xyz(msg)
+    expected = pts[np.all(np.isfinite(pts), axis=1)]
+    np.testing.assert_array_equal(got, expected)
