@@ -217,12 +217,14 @@ def _validate(cfg: Config) -> None:
     positive("grid.cells", cfg.grid.cells)
     positive("grid.cell_size_m", cfg.grid.cell_size_m)
     if cfg.grid.min_points_per_cell < 0:
-        raise ConfigError(f"grid.min_points_per_cell must be >= 0, got {cfg.grid.min_points_per_cell}")
+        raise ConfigError(
+            f"grid.min_points_per_cell must be >= 0, got {cfg.grid.min_points_per_cell}")
     if cfg.labelling.ahead_count < 0:
         raise ConfigError(f"labelling.ahead_count must be >= 0, got {cfg.labelling.ahead_count}")
     positive("labelling.ahead_spacing_m", cfg.labelling.ahead_spacing_m)
     if cfg.labelling.ahead_start_m < 0:
-        raise ConfigError(f"labelling.ahead_start_m must be >= 0, got {cfg.labelling.ahead_start_m}")
+        raise ConfigError(
+            f"labelling.ahead_start_m must be >= 0, got {cfg.labelling.ahead_start_m}")
     positive("labelling.traversed_spacing_m", cfg.labelling.traversed_spacing_m)
     positive("motion.track_width_m", cfg.motion.track_width_m)
     _validate_camera(cfg.camera)
@@ -235,7 +237,8 @@ def _validate_camera(cam: CameraConfig) -> None:
     if cam.matrix is not None:
         m = np.asarray(cam.matrix, dtype=float)
         if m.shape != (4, 4) or not np.all(np.isfinite(m)):
-            raise ConfigError(f"camera.matrix must be a finite 4x4 nested list, got shape {m.shape}")
+            raise ConfigError(
+                f"camera.matrix must be a finite 4x4 nested list, got shape {m.shape}")
         if not np.allclose(m[3], [0, 0, 0, 1]):
             raise ConfigError("camera.matrix's last row must be [0, 0, 0, 1] (a rigid transform)")
         rot = m[:3, :3]
@@ -393,7 +396,8 @@ def load_config(path: str | Path | None = None) -> Config:
 
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"config file {p} not found; write one with `terragp config dump > {p.name}`")
+        raise FileNotFoundError(
+            f"config file {p} not found; write one with `terragp config dump > {p.name}`")
     try:
         data = yaml.safe_load(p.read_text(encoding="utf-8"))
     except yaml.YAMLError as err:
@@ -412,7 +416,8 @@ _SECTION_COMMENTS = {
     "timing": "Odometry must lie within odometry_tolerance_s of each cloud stamp.",
     "grid": "Terrain patch: cells x cells of cell_size_m (seed 000: 5 x 5 of 0.25 m).",
     "labelling": "Untraversable poses added ahead of the robot at each button press.",
-    "motion": "Drives: track width for twist -> side commands; command_type auto|Twist|TwistStamped.",
+    "motion": "Drives: track width for twist -> side commands; "
+    "command_type auto|Twist|TwistStamped.",
 }
 
 

@@ -465,7 +465,8 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
             try:
                 conns += _connections(reader, path, tp.imu, IMU_TYPES, "IMU", "topics.imu")
             except LogReadError as err:
-                raise LogReadError(f"{err} (or set topics.imu: null if the robot has no IMU)") from None
+                raise LogReadError(
+                    f"{err} (or set topics.imu: null if the robot has no IMU)") from None
         have_gt = tp.ground_truth is not None and any(
             c.topic == tp.ground_truth for c in reader.connections)
         if have_gt:
@@ -628,7 +629,7 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
         raise LogReadError(f"{path}: commands on {tp.cmd} hold NaN or infinite values")
     imu_series, imu_info = imu.series(path, tp.imu)
     pose = odom.series(path, tp.odometry)
-    labels = None if terrain is None else np.full(stamps.size, str(terrain), dtype=object).astype(str)
+    labels = None if terrain is None else np.full(stamps.size, str(terrain))
     meta = {"source": str(path), "flavour": _flavour_of(path),
             "topics": {"cmd": tp.cmd, "imu": tp.imu, "odometry": tp.odometry},
             "terrain": terrain, **imu_info}
@@ -708,7 +709,8 @@ class BagReport:
         lines.append(f"{'topic':<{w_topic}}  {'type':<{w_type}}  {'count':>7}  {'rate_hz':>8}")
         for t in self.topics:
             rate = f"{t.rate_hz:8.2f}" if t.rate_hz is not None else f"{'-':>8}"
-            lines.append(f"{t.topic:<{w_topic}}  {_short(t.msgtype):<{w_type}}  {t.count:>7}  {rate}")
+            lines.append(
+                f"{t.topic:<{w_topic}}  {_short(t.msgtype):<{w_type}}  {t.count:>7}  {rate}")
         lines.append("")
         lines.append("terragp would use:")
         for r in self.roles:
@@ -762,7 +764,9 @@ def inspect_bag(bag: str | Path, config: Config | None = None) -> BagReport:
     for k in sorted(keys):
         n = counts.get(k, 0)
         f, l_ = first.get(k), last.get(k)
-        rate = (n - 1) / ((l_ - f) / 1e9) if n >= 2 and f is not None and l_ is not None and l_ > f else None
+        rate = None
+        if n >= 2 and f is not None and l_ is not None and l_ > f:
+            rate = (n - 1) / ((l_ - f) / 1e9)
         topics.append(TopicSummary(topic=k[0], msgtype=k[1], count=n, first_ns=f, last_ns=l_,
                                    rate_hz=rate))
     start = min(first.values()) if first else None
@@ -790,7 +794,8 @@ def inspect_bag(bag: str | Path, config: Config | None = None) -> BagReport:
             note = f"{configured} is {_short(on_topic[0].msgtype)}; " + note
         else:
             note = f"{configured} not in bag; " + note
-        roles.append(RoleReport(role, key, configured, candidates[0] if len(candidates) == 1 else None,
-                                status, accepted, candidates, note))
+        suggested = candidates[0] if len(candidates) == 1 else None
+        roles.append(RoleReport(role, key, configured, suggested, status, accepted, candidates,
+                                note))
     return BagReport(path=str(path), flavour=_flavour_of(path), start_ns=start, end_ns=end,
                      message_count=sum(counts.values()), topics=topics, roles=roles)

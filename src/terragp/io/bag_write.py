@@ -350,8 +350,10 @@ def write_drive_log(log: DriveLog, path: str | Path, flavour: str = "mcap",
         twist = t["geometry_msgs/msg/Twist"](
             linear=vec(x=float(cmds.linear_x[i]), y=0.0, z=0.0),
             angular=vec(x=0.0, y=0.0, z=float(cmds.angular_z[i])))
-        msg = (t["geometry_msgs/msg/TwistStamped"](header=header_msg(ts, int(stamp), "base_link", i),
-                                                   twist=twist) if stamped else twist)
+        msg = twist
+        if stamped:
+            msg = t["geometry_msgs/msg/TwistStamped"](
+                header=header_msg(ts, int(stamp), "base_link", i), twist=twist)
         w.add(tp.cmd, int(stamp), msg)
     _add_imu(w, tp.imu, log.imu)
     _add_pose_series(w, tp.odometry, log.pose)
@@ -382,12 +384,14 @@ def grid_to_gridmap_layer(grid: np.ndarray) -> np.ndarray:
     return np.asarray(g[::-1, ::-1].flatten(order="F"), dtype=np.float32)
 
 
-def _check_grid(name: str, grid: np.ndarray | None, shape: tuple[int, ...] | None) -> np.ndarray | None:
+def _check_grid(name: str, grid: np.ndarray | None,
+                shape: tuple[int, ...] | None) -> np.ndarray | None:
     if grid is None:
         return None
     g = np.asarray(grid, dtype=float)
     if g.ndim != 2 or 0 in g.shape:
-        raise ValueError(f"{name} must be a non-empty 2-D grid indexed [ix, iy], got shape {g.shape}")
+        raise ValueError(
+            f"{name} must be a non-empty 2-D grid indexed [ix, iy], got shape {g.shape}")
     if shape is not None and g.shape != shape:
         raise ValueError(f"{name} has shape {g.shape}, but traversability has {shape}")
     return g
@@ -460,8 +464,8 @@ def write_map_bag(path: str | Path, traversability: np.ndarray, *,
         header=header_msg(ts, stamp_ns, frame_id), info=info,
         data=np.ascontiguousarray(occ.T).reshape(-1)))  # data[iy * nx + ix]
 
-    layers = [("traversability", trav)] + [(n, g) for n, g in (("entropy", ent),
-                                                                ("elevation", elev)) if g is not None]
+    extra = (("entropy", ent), ("elevation", elev))
+    layers = [("traversability", trav)] + [(n, g) for n, g in extra if g is not None]
     dim = t["std_msgs/msg/MultiArrayDimension"]
     arrays = [t["std_msgs/msg/Float32MultiArray"](
         layout=t["std_msgs/msg/MultiArrayLayout"](

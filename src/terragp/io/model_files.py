@@ -242,8 +242,8 @@ def _open_members(p: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
                 raise ModelFileError(f"{p}: the model header is damaged ({err}); the file was "
                                      f"altered or truncated") from err
             if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
-                raise ModelFileError(f"{p} is not a terragp model file (header format "
-                                     f"{header.get('format') if isinstance(header, dict) else None!r})")
+                fmt = header.get("format") if isinstance(header, dict) else None
+                raise ModelFileError(f"{p} is not a terragp model file (header format {fmt!r})")
             version = header.get("format_version")
             if version != FORMAT_VERSION:
                 raise ModelFileError(
@@ -285,8 +285,9 @@ def _verify(p: Path, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> N
     for name, spec in listed.items():
         a = arrays[name]
         if a.dtype.str != spec.get("dtype") or list(a.shape) != spec.get("shape"):
-            raise ModelFileError(f"{p}: array {name!r} is {a.dtype.str} {list(a.shape)}, the header "
-                                 f"says {spec.get('dtype')} {spec.get('shape')}; the file was altered")
+            raise ModelFileError(
+                f"{p}: array {name!r} is {a.dtype.str} {list(a.shape)}, the header says "
+                f"{spec.get('dtype')} {spec.get('shape')}; the file was altered")
     if arrays_checksum(arrays, header) != header.get("checksum_sha256"):
         raise ModelFileError(f"{p}: checksum mismatch; the model file was altered or corrupted "
                              f"after it was saved: retrain or copy it again")

@@ -232,7 +232,8 @@ def _read_pcd(p: Path) -> np.ndarray:
         for n in uniq:  # field-major: all values of one field, then the next
             fd = dtype[n]
             size = fd.itemsize * n_points
-            out[n] = np.frombuffer(flat[off:off + size], dtype=fd.base).reshape((n_points,) + fd.shape)
+            vals = np.frombuffer(flat[off:off + size], dtype=fd.base)
+            out[n] = vals.reshape((n_points, *fd.shape))
             off += size
         return out
     raise LogReadError(f"{p}: PCD DATA {data_kind!r} is not ascii, binary or binary_compressed")
@@ -391,7 +392,8 @@ def _read_npy(p: Path) -> np.ndarray:
     try:
         a = np.load(p, allow_pickle=False)
     except ValueError as err:
-        raise LogReadError(f"{p}: cannot load without pickle ({err}); expected {_NPY_LAYOUT}") from err
+        raise LogReadError(
+            f"{p}: cannot load without pickle ({err}); expected {_NPY_LAYOUT}") from err
     return _columns_to_structured(np.asarray(a), str(p), _NPY_LAYOUT)
 
 
@@ -487,7 +489,8 @@ def read_point_cloud(path: str | Path, frame_id: str = "base_link",
             stamp_ns = int(m.group(3))
         else:
             stamp_ns = 0
-    return PointCloudFrame(stamp_ns=int(stamp_ns), points=read_points(p, drop_zeros=drop_zeros), frame_id=frame_id)
+    return PointCloudFrame(stamp_ns=int(stamp_ns), points=read_points(p, drop_zeros=drop_zeros),
+                           frame_id=frame_id)
 
 
 def write_point_cloud(path: str | Path, points: np.ndarray, *, binary: bool = True,

@@ -263,7 +263,8 @@ def pointcloud2_to_xyz(msg: Any, drop_nonfinite: bool = True) -> np.ndarray:
     missing = [c for c in ("x", "y", "z") if c not in names]
     if missing:
         raise LogReadError(
-            f"PointCloud2 has no {', '.join(missing)} field (fields: {', '.join(names) or 'none'}); "
+            f"PointCloud2 has no {', '.join(missing)} field "
+            f"(fields: {', '.join(names) or 'none'}); "
             f"terragp needs x, y, z coordinates"
         )
     xyz = np.stack([arr[c].astype(np.float64) for c in ("x", "y", "z")], axis=1)
@@ -287,7 +288,8 @@ def xyz_to_pointcloud2(ts: Any, points: np.ndarray, stamp_ns: int, frame_id: str
                                               "offsets": [0, 4, 8], "itemsize": 16}))
     rec["x"], rec["y"], rec["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
     field = t["sensor_msgs/msg/PointField"]
-    fields = [field(name=n, offset=o, datatype=7, count=1) for n, o in (("x", 0), ("y", 4), ("z", 8))]
+    fields = [field(name=n, offset=o, datatype=7, count=1)
+              for n, o in (("x", 0), ("y", 4), ("z", 8))]
     return t["sensor_msgs/msg/PointCloud2"](
         header=header_msg(ts, stamp_ns, frame_id, seq),
         height=1,
