@@ -281,3 +281,18 @@ def test_pointcloud2_any_layout_decodes(order, xyz_double, big, pad, height, row
     got = pointcloud2_to_xyz(msg)
     expected = pts[np.all(np.isfinite(pts), axis=1)]
     np.testing.assert_array_equal(got, expected)
+
+
+def test_inspect_empty_topic_and_optional_roles(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    with Writer(tmp_path / "empty", version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        w.add_connection("/camera/points", "sensor_msgs/msg/PointCloud2",
+                         typestore=plain.store("mcap"))
+    rep = inspect_bag(tmp_path / "empty")
+    assert rep.start_ns is None and rep.message_count == 0 and "empty bag" in rep.format()
+    assert rep.role("clouds").status == "empty"
+    assert rep.role("ground_truth").status == "not used"
+    assert rep.role("odometry").status == "missing"
+    with pytest.raises(LogReadError, match="no topic '/odom' for the odometry"):
+        read_demonstration_log(tmp_path / "empty")

@@ -426,7 +426,8 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
 
     Topics (``config.topics``): ``clouds`` (``sensor_msgs/PointCloud2``), ``odometry``
     (``nav_msgs/Odometry``, poses of ``base_link`` in ``odom``), ``joy`` (``sensor_msgs/Joy``;
-    the rising edges of button ``config.joy.button`` are the "untraversable" events), ``imu``
+    the rising edges of button ``config.joy.button`` are the "untraversable" events; the button
+    counts as released before the first message), ``imu``
     (``sensor_msgs/Imu``, optional: ``null`` in the config), ``ground_truth``
     (``nav_msgs/Odometry``, used when present).
 
@@ -657,8 +658,8 @@ class RoleReport:
     """What terragp would use for one role (``clouds``, ``odometry``, ...).
 
     ``topic`` is the topic it would read (``None`` if none fits); ``status`` one of ``"ok"``,
-    ``"missing"``, ``"wrong type"``, ``"disabled"`` (``null`` in the config); ``note`` says what to
-    change.
+    ``"empty"`` (no messages), ``"missing"``, ``"wrong type"``, ``"disabled"`` (``null`` in the
+    config), ``"not used"`` (an optional role, absent); ``note`` says what to change.
     """
 
     role: str
@@ -781,8 +782,16 @@ def inspect_bag(bag: str | Path, config: Config | None = None) -> BagReport:
             continue
         on_topic = [t for t in topics if t.topic == configured]
         if on_topic and all(t.msgtype in accepted for t in on_topic):
-            roles.append(RoleReport(role, key, configured, configured, "ok", accepted, candidates,
-                                    purpose))
+            if sum(t.count for t in on_topic) == 0:
+                roles.append(RoleReport(role, key, configured, configured, "empty", accepted,
+                                        candidates, f"{purpose}; the topic has no messages"))
+            else:
+                roles.append(RoleReport(role, key, configured, configured, "ok", accepted,
+                                        candidates, purpose))
+            continue
+        if role == "ground_truth" and not on_topic and not candidates:
+            roles.append(RoleReport(role, key, configured, None, "not used", accepted, candidates,
+                                    f"{purpose}; optional, absent"))
             continue
         status = "wrong type" if on_topic else "missing"
         if candidates:
