@@ -10,7 +10,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from terragp.config import CameraConfig, Config, JoyConfig, MotionConfig, TopicsConfig
-from terragp.errors import OutputExistsError
+from terragp.errors import LogReadError, OutputExistsError
 from terragp.io import (
     GRIDMAP_TOPIC,
     MAP_TOPIC,
@@ -20,6 +20,7 @@ from terragp.io import (
     clouds_in_base_frame,
     read_demonstration_log,
     read_drive_log,
+    read_map_bag,
     write_demonstration_log,
     write_drive_log,
     write_map_bag,
@@ -282,3 +283,55 @@ def test_clouds_in_base_frame():
     # 2 m along the optical axis = 2 m ahead; optical +x (right) = -y; optical +y (down) = -z
     np.testing.assert_allclose(moved[0].points, [[2.3, 0.0, 1.2], [2.3, -1.0, 0.7]])
     assert moved[0].frame_id == "base_link" and moved[1] is log1.clouds[1]
+
+
+@pytest.mark.parametrize("flavour", ["ros1", "mcap"])
+def test_read_map_bag_round_trip(tmp_path, flavour):
+    rng = np.random.default_rng(5)
+    trav = rng.random((4, 3))
+    trav[1, 2] = np.nan
+    elev = rng.normal(size=(4, 3))
+    out = write_map_bag(tmp_path / bag_name(flavour, "m"), trav, elevation=elev,
+                        origin_xy_m=(-1.0, 2.5), cell_size_m=0.25, frame_id="odom",
+                        stamp_ns=3 * SEC, flavour=flavour)
+    grids = read_map_bag(out)
+    assert set(grids.layers) == {"traversability", "elevation"}
+    np.testing.assert_allclose(grids.layers["traversability"], trav.astype(np.float32))
+    np.testing.assert_allclose(grids.layers["elevation"], elev.astype(np.float32))
+    assert grids.origin_xy_m == (-1.0, 2.5) and grids.cell_size_m == 0.25
+    assert grids.frame_id == "odom" and grids.stamp_ns == 3 * SEC
+    assert grids.occupancy.shape == (4, 3) and grids.occupancy[1, 2] == -1
+    assert grids.occupancy[0, 0] == round(100 * (1 - trav[0, 0]))
+
+
+def test_read_map_bag_circular_buffer_and_row_major(tmp_path):
+    """A GridMap from another tool: row-major layer with circular-buffer start indices."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from terragp.io.ros_msgs import grid_map_typestore, header_msg, pose_msg
+
+    ts = grid_map_typestore("mcap")
+    T = ts.types
+    grid = np.arange(12, dtype=float).reshape(4, 3)  # [ix, iy]
+    m = grid[::-1, ::-1]  # Eigen matrix, (0, 0) at +x,+y
+    stored = np.roll(m, (1, 2), axis=(0, 1))  # as held in a circular buffer starting at (1, 2)
+    dim = T["std_msgs/msg/MultiArrayDimension"]
+    layer = T["std_msgs/msg/Float32MultiArray"](
+        layout=T["std_msgs/msg/MultiArrayLayout"](
+            dim=[dim(label="row_index", size=4, stride=12), dim(label="column_index", size=3,
+                                                                 stride=3)], data_offset=0),
+        data=stored.astype(np.float32).reshape(-1))
+    msg = T["grid_map_msgs/msg/GridMap"](
+        header=header_msg(ts, SEC, "map"),
+        info=T["grid_map_msgs/msg/GridMapInfo"](resolution=0.5, length_x=2.0, length_y=1.5,
+                                                pose=pose_msg(ts, np.zeros(3), [0, 0, 0, 1.0])),
+        layers=["elevation"], basic_layers=[], data=[layer], outer_start_index=1,
+        inner_start_index=2)
+    with Writer(tmp_path / "other", version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection("/elevation_map", "grid_map_msgs/msg/GridMap", typestore=ts)
+        w.write(c, SEC, ts.serialize_cdr(msg, "grid_map_msgs/msg/GridMap"))
+    grids = read_map_bag(tmp_path / "other")
+    np.testing.assert_array_equal(grids.layers["elevation"], grid)
+    assert grids.origin_xy_m == (-1.0, -0.75) and grids.occupancy is None
+    with pytest.raises(LogReadError, match="no grid_map_msgs/GridMap on /nope"):
+        read_map_bag(tmp_path / "other", topic="/nope")

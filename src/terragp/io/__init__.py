@@ -8,11 +8,13 @@ a bag is read or written (``pip install "terragp[ros]"``). See ``docs/io.md``.
 
 from terragp.io.bag_read import (
     BagReport,
+    MapGrids,
     RoleReport,
     TopicSummary,
     clouds_in_base_frame,
     inspect_bag,
     open_bag,
+    read_map_bag,
     read_demonstration_log,
     read_drive_log,
 )
@@ -61,6 +63,8 @@ __all__ = [
     "write_drive_log",
     "write_map_bag",
     "write_path_bag",
+    "read_map_bag",
+    "MapGrids",
     "occupancy_from_traversability",
     "grid_to_gridmap_layer",
     "MAP_TOPIC",

@@ -43,6 +43,8 @@ from terragp.logs import (
 
 __all__ = [
     "open_bag",
+    "read_map_bag",
+    "MapGrids",
     "read_demonstration_log",
     "clouds_in_base_frame",
     "read_drive_log",
@@ -637,6 +639,103 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
     return DriveLog(commands=CommandSeries(stamp_ns=stamps, linear_x=v, angular_z=w),
                     imu=imu_series, pose=pose, track_width_m=cfg.motion.track_width_m,
                     terrain=labels, meta=meta)
+
+
+# ------------------------------------------------------------------------------ map bags
+
+@dataclass(frozen=True)
+class MapGrids:
+    """Grids read back from a map bag, indexed ``[ix, iy]`` as :func:`~terragp.io.write_map_bag`
+    takes them: cell ``(ix, iy)`` has its centre at ``origin_xy_m + (ix + 0.5, iy + 0.5) *
+    cell_size_m``. ``layers`` maps layer names (``traversability``, ``entropy``,
+    ``elevation``, ...) to (nx, ny) float arrays with NaN = no data; ``occupancy`` is the
+    OccupancyGrid's int8 values (-1 unknown) if the bag has one."""
+
+    layers: dict[str, np.ndarray]
+    origin_xy_m: tuple[float, float]
+    cell_size_m: float
+    frame_id: str
+    stamp_ns: int
+    occupancy: np.ndarray | None = None
+
+
+def _gridmap_layer(arr: Any, outer: int, inner: int, where: str) -> np.ndarray:
+    dims = list(arr.layout.dim)
+    data = np.asarray(arr.data, dtype=np.float64)
+    if len(dims) != 2:
+        raise LogReadError(f"{where}: a GridMap layer needs 2 layout dimensions, got {len(dims)}")
+    if dims[0].label == "column_index":  # Eigen column-major (grid_map's default)
+        cols, rows = int(dims[0].size), int(dims[1].size)
+        if data.size != rows * cols:
+            raise LogReadError(f"{where}: layer holds {data.size} values for {rows} x {cols}")
+        m = data.reshape(cols, rows).T
+    elif dims[0].label == "row_index":
+        rows, cols = int(dims[0].size), int(dims[1].size)
+        if data.size != rows * cols:
+            raise LogReadError(f"{where}: layer holds {data.size} values for {rows} x {cols}")
+        m = data.reshape(rows, cols)
+    else:
+        raise LogReadError(f"{where}: unknown GridMap layout label {dims[0].label!r}; expected "
+                           f"'column_index' or 'row_index'")
+    m = np.roll(m, (-outer, -inner), axis=(0, 1))  # undo grid_map's circular buffer
+    return m[::-1, ::-1].copy()  # M(0, 0) is the +x,+y corner -> grid[ix, iy]
+
+
+def read_map_bag(bag: str | Path, topic: str | None = None) -> MapGrids:
+    """Read the last ``grid_map_msgs/GridMap`` (on ``topic``, or the first GridMap topic) of a
+    bag into :class:`MapGrids`, plus the OccupancyGrid of the same bag if there is one.
+
+    Reads the maps written by :func:`~terragp.io.write_map_bag` and GridMaps of other tools
+    (ROS 1 and ROS 2 layouts, column- or row-major layers, circular-buffer start indices). Map
+    orientation is assumed axis-aligned, as grid_map does.
+
+    Raises
+    ------
+    LogReadError
+        No GridMap in the bag, or a layer whose layout does not match its size.
+    """
+    path = _resolve_bag_path(bag)
+    with open_bag(path) as reader:
+        gm_conns = [c for c in reader.connections if c.msgtype == "grid_map_msgs/msg/GridMap"
+                    and (topic is None or c.topic == topic)]
+        if not gm_conns:
+            raise LogReadError(
+                f"{path}: no grid_map_msgs/GridMap{f' on {topic}' if topic else ''}; "
+                f"topics in this bag: {_topic_list(reader)}")
+        gm_topic = gm_conns[0].topic
+        occ_conns = [c for c in reader.connections if c.msgtype == "nav_msgs/msg/OccupancyGrid"]
+        found: dict[str, Any] = {}
+
+        def keep(name: str) -> Callable[[Any, int], None]:
+            return lambda msg, t: found.__setitem__(name, (msg, t))
+
+        handlers = {gm_topic: keep("gridmap")}
+        if occ_conns:
+            handlers[occ_conns[0].topic] = keep("occupancy")
+        conns = [c for c in gm_conns if c.topic == gm_topic] + [
+            c for c in occ_conns if c.topic == occ_conns[0].topic]
+        _iterate(reader, path, handlers, conns)
+    if "gridmap" not in found:
+        raise LogReadError(f"{path}: topic {gm_topic} holds no GridMap messages")
+    gm, t_ns = found["gridmap"]
+    info = gm.info
+    header = getattr(gm, "header", None) or getattr(info, "header", None)
+    outer, inner = int(gm.outer_start_index), int(gm.inner_start_index)
+    layers = {str(name): _gridmap_layer(arr, outer, inner, f"{path} layer {name!r}")
+              for name, arr in zip(gm.layers, gm.data)}
+    res = float(info.resolution)
+    centre = info.pose.position
+    origin = (float(centre.x) - 0.5 * float(info.length_x),
+              float(centre.y) - 0.5 * float(info.length_y))
+    occupancy = None
+    if "occupancy" in found:
+        og = found["occupancy"][0]
+        w, h = int(og.info.width), int(og.info.height)
+        occupancy = np.asarray(og.data, dtype=np.int8).reshape(h, w).T.copy()  # [ix, iy]
+    return MapGrids(layers=layers, origin_xy_m=origin, cell_size_m=res,
+                    frame_id=_strip(header.frame_id) if header is not None else "",
+                    stamp_ns=stamp_of(header.stamp) if header is not None else t_ns,
+                    occupancy=occupancy)
 
 
 # ------------------------------------------------------------------------------- inspect
