@@ -14,9 +14,9 @@ from terragp.io.bag_read import (
     clouds_in_base_frame,
     inspect_bag,
     open_bag,
-    read_map_bag,
     read_demonstration_log,
     read_drive_log,
+    read_map_bag,
 )
 from terragp.io.bag_write import (
     GRIDMAP_TOPIC,
