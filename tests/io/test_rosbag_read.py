@@ -296,3 +296,23 @@ def test_inspect_empty_topic_and_optional_roles(tmp_path):
     assert rep.role("odometry").status == "missing"
     with pytest.raises(LogReadError, match="no topic '/odom' for the odometry"):
         read_demonstration_log(tmp_path / "empty")
+
+
+def test_rosbags_is_imported_lazily():
+    import subprocess
+
+    code = ("import sys, terragp.io, terragp.config, terragp.cli.bag; "
+            "print('rosbags' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_reading_without_rosbags_fails_clearly(demo_bag, monkeypatch, capsys):
+    from terragp.cli import main
+
+    for name in [m for m in sys.modules if m == "rosbags" or m.startswith("rosbags.")]:
+        monkeypatch.setitem(sys.modules, name, None)
+    with pytest.raises(RosbagsNotInstalledError, match=r'pip install "terragp\[ros\]"'):
+        read_demonstration_log(demo_bag, CFG)
+    assert main(["bag", "inspect", str(demo_bag)]) == 2
+    assert 'pip install "terragp[ros]"' in capsys.readouterr().err
