@@ -529,12 +529,14 @@ def _filter_per_run(clf, P: np.ndarray, W, te: np.ndarray) -> np.ndarray:
 # DRIVE: velocity models and open-loop position prediction on real Warthog drives
 # =============================================================================================
 def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = False, seed: int = 0,
-                   every: int = 4, n_max: int = 1500, test_grass_runs: int = 2,
+                   every: int = 6, n_max: int = 1500, test_grass_runs: int = 2,
                    asphalt_train_fraction: float = 0.6, quick: bool = False) -> dict:
     """Velocity models and open-loop trajectories on the DRIVE Warthog runs.
 
     ``v`` and ``omega`` come from the lidar-ICP ground-truth poses (interval averages at the
-    command rate, 20 Hz / ``every``). Per-terrain GP models (asphalt, grass), an averaged GP model
+    command rate, 20 Hz / ``every``; the default 3.3 Hz is the paper's command rate). Only the commanded parts of the runs are used
+    (:func:`terragp.io.drive.commanded_segments`: the operator's joystick commands are not
+    logged), each predicted open loop from a standstill. Per-terrain GP models (asphalt, grass), an averaged GP model
     (both terrains equally) and the command-only kinematic baseline predict held-out drives open
     loop from their commands. Grass: ``test_grass_runs`` whole runs held out; asphalt (a single
     run): its last ``1 - asphalt_train_fraction`` is held out. ``terrain_aware`` applies the model
@@ -546,7 +548,13 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
         Per model (``terrain_aware``, ``averaged``, ``asphalt``, ``grass``, ``kinematic``):
         ``mse_v``, ``smse_v``, ``mse_omega``, ``smse_omega``, ``msde_10``.
     """
-    from terragp.io.drive import crop_drive, list_drive_runs, load_drive_run, load_drive_steady_state
+    from terragp.io.drive import (
+        commanded_segments,
+        crop_drive,
+        list_drive_runs,
+        load_drive_run,
+        load_drive_steady_state,
+    )
 
     out = prepare_output_dir(out_dir, force=force)
     timings: dict[str, float] = {}
@@ -563,24 +571,38 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
         raise InputError(f"DRIVE evaluation needs asphalt and grass runs, found {sorted(terr_of.values())}")
     gen = as_generator(seed)
     g_test = sorted(gen.choice(grass, min(test_grass_runs, len(grass) - 1), replace=False).tolist())
+    segs = {k: commanded_segments(v) for k, v in logs.items()}
     train: dict[str, list[VelocityDataset]] = {"asphalt": [], "grass": []}
     tests: list[tuple[str, str, DriveLog, VelocityDataset]] = []
     for k in grass:
-        ds = drive_dataset(logs[k], every=every)
-        if k in g_test:
-            tests.append((k, "grass", logs[k], ds))
-        else:
-            train["grass"].append(ds)
+        for i, sg in enumerate(segs[k]):
+            ds = drive_dataset(sg, every=every)
+            if k in g_test:
+                tests.append((f"{k} #{i}", "grass", sg, ds))
+            else:
+                train["grass"].append(ds)
     for k in asphalt:
-        log = logs[k]
-        t = log.commands.stamp_ns
-        cut = int(t[0] + asphalt_train_fraction * (t[-1] - t[0]))
-        a, b = crop_drive(log, None, cut), crop_drive(log, cut, None)
-        if len(asphalt) == 1:
-            train["asphalt"].append(drive_dataset(a, every=every))
-            tests.append((k + " (last part)", "asphalt", b, drive_dataset(b, every=every)))
-        else:
-            train["asphalt"].append(drive_dataset(log, every=every))
+        parts = segs[k]
+        if len(asphalt) > 1:
+            train["asphalt"] += [drive_dataset(sg, every=every) for sg in parts]
+            continue
+        # a single asphalt run: its commanded time split into a first part for training and
+        # the rest held out
+        durs = np.array([(sg.commands.stamp_ns[-1] - sg.commands.stamp_ns[0]) for sg in parts])
+        budget = asphalt_train_fraction * durs.sum()
+        used = 0
+        for i, sg in enumerate(parts):
+            t = sg.commands.stamp_ns
+            if used + durs[i] <= budget:
+                train["asphalt"].append(drive_dataset(sg, every=every))
+            elif used >= budget:
+                tests.append((f"{k} #{i}", "asphalt", sg, drive_dataset(sg, every=every)))
+            else:
+                cut = int(t[0] + (budget - used))
+                a, b = crop_drive(sg, None, cut), crop_drive(sg, cut, None)
+                train["asphalt"].append(drive_dataset(a, every=every))
+                tests.append((f"{k} #{i} (last part)", "asphalt", b, drive_dataset(b, every=every)))
+            used += durs[i]
     per_terrain = {t: (np.vstack([d.X for d in v]), np.vstack([d.Y for d in v])) for t, v in train.items()}
     with stage("fit GP velocity models", timings):
         models = fit_terrain_models(per_terrain, kind="gp", n_max=n_max, rng=seed)
@@ -642,7 +664,12 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
         f"- commands and ground truth at {1 / dt:.1f} Hz (every {every}th 20 Hz sample); v and "
         "omega are interval averages from the ICP poses",
         f"- grass: training runs {[k for k in grass if k not in g_test]}, held-out runs {g_test}",
-        f"- asphalt: a single run; first {asphalt_train_fraction:.0%} for training, the rest held out",
+        f"- asphalt: a single run; the first {asphalt_train_fraction:.0%} of its commanded time for "
+        "training, the rest held out",
+        "- only the commanded segments of each run are used (calibration protocol, or standing "
+        "with a zero command): outside them an operator moved the robot with joystick commands "
+        f"that are not logged; {len(tests)} held-out segments, "
+        f"{sum(d.X.shape[0] for v in train.values() for d in v)} training cases before subsampling",
         f"- GP models: at most {n_max} training cases each; averaged: {n_max // 2} per terrain",
         "- `terrain_aware`: the model of the run's terrain (known label: DRIVE has no 100 Hz IMU, "
         "so the vibration classifier is not part of this evaluation); `kinematic`: the commands "

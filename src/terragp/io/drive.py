@@ -28,6 +28,7 @@ __all__ = [
     "load_drive_run",
     "load_drive_steady_state",
     "crop_drive",
+    "commanded_segments",
 ]
 
 RUN_COLUMNS = [
@@ -91,9 +92,9 @@ def load_drive_run(path: str | Path, terrain: str | None = None,
         m = _TERRAIN.search(p.name)
         terrain = m.group(1) if m else "unknown"
     meta = {"source": str(p), "terrain": terrain, "robot": "warthog", "rate_hz": 20.0}
-    for k in ("meas_left_vel", "meas_right_vel"):
+    for k in ("meas_left_vel", "meas_right_vel", "calib_state"):
         if k in c:
-            meta[k] = c[k][keep]
+            meta[k] = np.asarray(c[k])[keep]
     return DriveLog(
         commands=CommandSeries(stamp_ns=t[keep], linear_x=c["cmd_vel_x"][keep],
                                angular_z=c["cmd_vel_omega"][keep]),
@@ -144,3 +145,54 @@ def load_drive_steady_state(path: str | Path) -> dict[str, np.ndarray]:
     c = read_columns(path, STEADY_STATE_COLUMNS, what="the DRIVE steady-state table")
     c["terrain"] = np.asarray(c["terrain"]).astype(str)
     return c
+
+
+def commanded_segments(log: DriveLog, min_duration_s: float = 3.0, max_still_s: float = 3.0,
+                       still_mps: float = 0.1) -> list[DriveLog]:
+    """The parts of a DRIVE run whose motion the logged commands explain.
+
+    In the published runs the robot is also moved by an operator whose joystick commands are not
+    in ``cmd_vel_*`` (rows with zero command and turning wheels, outside ``calib_state ==
+    'calib'``). A row is usable when it belongs to the calibration protocol (``calib``) or when
+    the command is zero and the wheels stand still; contiguous usable rows form segments, split
+    where the robot stands longer than ``max_still_s`` (keeping one second of standing on each
+    side), and segments shorter than ``min_duration_s`` or without motion are dropped.
+    """
+    state = log.meta.get("calib_state")
+    wl, wr = log.meta.get("meas_left_vel"), log.meta.get("meas_right_vel")
+    if state is None or wl is None or wr is None:
+        raise LogReadError("commanded_segments needs calib_state, meas_left_vel and meas_right_vel "
+                           "columns in the DRIVE run")
+    t = np.asarray(log.commands.stamp_ns)
+    still = (np.abs(0.5 * (np.asarray(wl) + np.asarray(wr))) < still_mps)
+    zero = (np.abs(log.commands.linear_x) < 1e-3) & (np.abs(log.commands.angular_z) < 1e-3)
+    usable = (np.asarray(state).astype(str) == "calib") | (zero & still)
+    rest = zero & still
+    dt = float(np.median(np.diff(t))) * 1e-9
+    max_still = int(round(max_still_s / dt))
+    keep_still = int(round(1.0 / dt))
+    # cut long standing stretches down to their first and last second
+    i = 0
+    n = t.size
+    cut = np.zeros(n, dtype=bool)
+    while i < n:
+        if rest[i]:
+            j = i
+            while j < n and rest[j]:
+                j += 1
+            if j - i > max_still:
+                cut[i + keep_still : j - keep_still] = True
+            i = j
+        else:
+            i += 1
+    usable &= ~cut
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], usable.astype(int), [0]])))
+    out = []
+    for a, b in zip(edges[::2], edges[1::2]):
+        if (t[b - 1] - t[a]) * 1e-9 < min_duration_s or np.all(still[a:b]):
+            continue
+        try:
+            out.append(crop_drive(log, int(t[a]), int(t[b - 1])))
+        except InputError:
+            continue
+    return out

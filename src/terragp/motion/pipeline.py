@@ -98,7 +98,7 @@ def velocity_step(state: ukf.GaussianState, model, cmd: np.ndarray, dt: float, u
     """
     x = state.mean
     inp = np.array([[cmd[0], cmd[1], cmd[2], cmd[3], x[3], x[4]]])
-    oor = bool(model.range_.check(inp, model.name)) if hasattr(model, "range_") else False
+    oor = bool(model.range_.check(inp, model.name, warn=False)) if hasattr(model, "range_") else False
     mean, var = model.predict(inp, return_var=True, check_range=False)
     mean, var = mean[0], var[0]
     f = _transition(model, np.asarray(cmd, dtype=float), float(dt))

@@ -188,12 +188,12 @@ class _RangeCheck:
     margin: float = 0.05
     warned: bool = field(default=False)
 
-    def check(self, X: np.ndarray, name: str) -> bool:
+    def check(self, X: np.ndarray, name: str, warn: bool = True) -> bool:
         span = self.hi - self.lo
         cmd = X[:, :4]
         out = np.any((cmd < (self.lo - self.margin * span)[:4]) |
                      (cmd > (self.hi + self.margin * span)[:4]))
-        if out and not self.warned:
+        if out and warn and not self.warned:
             warnings.warn(
                 f"commands outside the training range of the {name!r} velocity model "
                 f"(side speeds trained on [{self.lo[:4].min():.2f}, {self.hi[:4].max():.2f}] m/s): "
@@ -262,6 +262,7 @@ class GPVelocityModel:
                                 optimizer=None, random_state=0)
             final.fit(Xs, Ys[:, k])
             self.models_.append(final)
+        self._cache = [_PredictionCache(m) for m in self.models_]
         self.noise_var_ = np.array([_noise_of(m) for m in self.models_]) * self.y_scaler_.scale**2
         self.n_train_ = int(Xs.shape[0])
         return self
@@ -276,16 +277,60 @@ class GPVelocityModel:
         Xs = self.x_scaler_(X)
         mean = np.empty((X.shape[0], 2))
         var = np.empty((X.shape[0], 2)) if return_var else None
-        for k, m in enumerate(self.models_):
+        for k, c in enumerate(self._cache):
+            mu, vk = c.predict(Xs, return_var)
             if return_var:
-                mu, vk = m.predict(Xs, return_var=True)
-                var[:, k] = np.maximum(np.asarray(vk).ravel(), 0.0) * self.y_scaler_.scale[k] ** 2
-            else:
-                mu = m.predict(Xs)
-            mean[:, k] = np.asarray(mu).ravel() * self.y_scaler_.scale[k] + self.y_scaler_.mean[k]
+                var[:, k] = vk * self.y_scaler_.scale[k] ** 2
+            mean[:, k] = mu * self.y_scaler_.scale[k] + self.y_scaler_.mean[k]
         if return_var:
             return mean, var + self.noise_var_
         return mean
+
+    def predict_core(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The same prediction through the core's ``GPRegressor.predict`` (slower; a check)."""
+        X, _ = _check_xy(X)
+        Xs = self.x_scaler_(X)
+        mean = np.empty((X.shape[0], 2))
+        var = np.empty((X.shape[0], 2))
+        for k, m in enumerate(self.models_):
+            mu, vk = m.predict(Xs, return_var=True)
+            mean[:, k] = mu * self.y_scaler_.scale[k] + self.y_scaler_.mean[k]
+            var[:, k] = vk * self.y_scaler_.scale[k] ** 2
+        return mean, var + self.noise_var_
+
+
+class _PredictionCache:
+    """The streaming hot path of one fitted core :class:`~terragp.gp.GPRegressor` output.
+
+    Same maths as the core's ``predict`` (RW2006 Alg. 2.1, lines 4-6) on the core's own
+    posterior (``L``, ``alpha``, kernel, mean), with the Cholesky factor stored once in Fortran
+    order so that a single-point variance is one BLAS ``dtrsv`` (about twice as fast as a
+    ``solve_triangular`` on the C-ordered factor). Cross-checked against the core in the tests.
+    """
+
+    def __init__(self, reg) -> None:
+        o = reg.outputs_[0]
+        self.X = reg.X_train_
+        self.kernel = o.kernel
+        self.mean_fn = o.mean
+        self.alpha = np.asarray(o.post.alpha, dtype=float)
+        self.L = np.asfortranarray(o.post.L, dtype=float)
+        self.shift, self.scale = float(o.y_shift), float(o.y_scale)
+
+    def predict(self, Xs: np.ndarray, want_var: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        from scipy.linalg.blas import dtrsv
+
+        Ks = self.kernel(self.X, Xs)  # [N, M]
+        mu = self.mean_fn(Xs) + Ks.T @ self.alpha  # RW Alg. 2.1, line 4
+        var = None
+        if want_var:
+            kss = self.kernel.diag(Xs)
+            var = np.empty(Xs.shape[0])
+            for j in range(Xs.shape[0]):
+                v = dtrsv(self.L, Ks[:, j], lower=1)  # line 5
+                var[j] = max(kss[j] - v @ v, 0.0)  # line 6
+            var = var * self.scale**2
+        return mu * self.scale + self.shift, var
 
 
 def _noise_of(reg) -> float:

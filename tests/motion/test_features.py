@@ -1,0 +1,67 @@
+"""Vibration features (seed 001, eq. 11) and their bad-input handling."""
+
+import numpy as np
+import pytest
+
+from terragp.errors import InputError
+from terragp.logs import ImuSeries
+from terragp.motion.features import GapWarning, fft_features, vibration_windows
+
+
+def _imu(n, rate=100.0, az=None):
+    t = (np.arange(n) * 1e9 / rate).astype(np.int64)
+    a = np.zeros((n, 3))
+    a[:, 2] = 9.81 if az is None else az
+    return ImuSeries(t, a, np.zeros((n, 3)))
+
+
+def test_fft_features_of_a_sinusoid():
+    k = 10  # 10 cycles per 128 samples
+    w = 9.81 + np.sin(2 * np.pi * k * np.arange(128) / 128)
+    f = fft_features(w)
+    assert f.shape == (64,)
+    assert np.argmax(f[1:]) + 1 == k
+    assert f[k] == pytest.approx(64.0)  # |FFT| of a unit sine: N / 2
+    assert f[0] == pytest.approx(9.81 * 128)
+
+
+def test_windows_and_speed_threshold():
+    n = 128 * 6
+    imu = _imu(n, az=9.81 + np.random.default_rng(0).normal(0, 0.1, n))
+    w = vibration_windows(imu)
+    assert w.features.shape == (6, 64)
+    # the robot is slow in the first half: those windows are omitted (tau)
+    speed = np.where(np.arange(n) < n // 2, 0.05, 1.0)
+    w = vibration_windows(imu, speed_stamp_ns=imu.stamp_ns, speed_mps=speed, tau_mps=0.3)
+    assert w.features.shape[0] == 3
+    assert np.all(w.speed_mps >= 0.3)
+
+
+def test_short_window_is_refused():
+    with pytest.raises(InputError, match="needs 128 samples"):
+        fft_features(np.zeros(100))
+    with pytest.raises(InputError, match="fewer than one window of 128"):
+        vibration_windows(_imu(100))
+
+
+def test_nan_samples():
+    with pytest.raises(InputError, match="NaN"):
+        fft_features(np.full(128, np.nan))
+    az = np.full(128 * 3, 9.81)
+    az[130] = np.nan
+    with pytest.warns(GapWarning, match="NaN"):
+        w = vibration_windows(_imu(az.size, az=az))
+    assert w.features.shape[0] == 2  # the window holding the NaN is dropped
+
+
+def test_timestamps_backwards_and_gaps():
+    imu = _imu(128 * 3)
+    t = imu.stamp_ns.copy()
+    t[200] = t[198]
+    with pytest.raises(InputError, match="increase strictly"):
+        vibration_windows(ImuSeries(t, imu.linear_acceleration, imu.angular_velocity))
+    t = imu.stamp_ns.copy()
+    t[200:] += 500_000_000  # a 0.5 s gap inside the second window
+    with pytest.warns(GapWarning, match="gap"):
+        w = vibration_windows(ImuSeries(t, imu.linear_acceleration, imu.angular_velocity))
+    assert w.features.shape[0] == 2

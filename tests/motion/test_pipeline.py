@@ -1,0 +1,79 @@
+"""The streaming dynamic approach (Algorithm 1) on a tiny simulated world."""
+
+import numpy as np
+import pytest
+
+from terragp.errors import InputError
+from terragp.motion.pipeline import DynamicPredictor, predict_fixed, run_dynamic
+from terragp.motion.terrain_classifier import KNNTerrainClassifier
+
+
+def test_classifier_probabilities_and_names(tiny_world, tiny_gpc):
+    P = tiny_gpc.predict_proba(tiny_world["F"][:10])
+    assert P.shape == (10, 3)
+    np.testing.assert_allclose(P.sum(axis=1), 1.0)
+    assert list(tiny_gpc.classes_) == ["asphalt", "field", "grass"]
+    assert tiny_gpc.confusion_ is not None
+    # the training windows are mostly recognised
+    assert np.mean(tiny_gpc.predict(tiny_world["F"]) == tiny_world["L"]) > 0.6
+    with pytest.raises(InputError, match="unknown terrain 'snow'"):
+        tiny_gpc.index_of("snow")
+    with pytest.raises(InputError, match="expected 64 vibration features"):
+        tiny_gpc.predict_proba(np.ones((1, 10)))
+
+
+def test_dynamic_run_end_to_end(tiny_world, tiny_gpc, tiny_models):
+    ds = tiny_world["test_ds"]
+    res = run_dynamic(tiny_world["test"], ds, tiny_gpc, tiny_models)
+    tr = res.trajectory
+    K = ds.stamp_ns.size
+    assert tr.mean.shape == (K, 5) and tr.cov.shape == (K, 5, 5)
+    assert np.all(np.isfinite(tr.mean))
+    assert res.class_stamp_ns.size > 0
+    np.testing.assert_allclose(res.belief.sum(axis=1), 1.0)
+    # the pose uncertainty grows from the well-known start (seed 001, Fig. 3)
+    area = np.array([np.linalg.det(c[:2, :2]) for c in tr.cov])
+    assert area[-1] > 100 * area[0]
+    # applied models only change at classifications: between two, the model is kept
+    changes = np.flatnonzero(tr.applied[1:] != tr.applied[:-1])
+    assert changes.size <= res.class_stamp_ns.size
+
+
+def test_fixed_model_and_mean_only(tiny_world, tiny_models):
+    ds = tiny_world["test_ds"]
+    t = predict_fixed(tiny_models["grass"], ds, use_ukf=False)
+    assert np.all(t.cov[1:] == 0)
+    assert np.all(t.applied == "grass")
+
+
+def test_missing_velocity_model_and_unknown_initial_terrain(tiny_gpc, tiny_models):
+    with pytest.raises(InputError, match=r"no velocity model for terrain\(s\) \['field'\]"):
+        DynamicPredictor(tiny_gpc, {k: v for k, v in tiny_models.items() if k != "field"})
+    with pytest.raises(InputError, match="unknown terrain 'mud'"):
+        DynamicPredictor(tiny_gpc, tiny_models, initial_terrain="mud")
+
+
+def test_streaming_bad_input(tiny_gpc, tiny_models):
+    p = DynamicPredictor(tiny_gpc, tiny_models)
+    p.add_imu(np.arange(10) * 10_000_000, np.full(10, 9.81))
+    with pytest.raises(InputError, match="backwards"):
+        p.add_imu(np.array([50_000_000]), np.array([9.81]))
+    p.add_command(0, 1.0, 1.0)
+    with pytest.raises(InputError, match="backwards"):
+        p.add_command(0, 1.0, 1.0)
+    with pytest.raises(InputError, match="NaN"):
+        p.add_command(10, np.nan, 1.0)
+    # NaN samples and gaps reset the window instead of classifying across them
+    p2 = DynamicPredictor(tiny_gpc, tiny_models, tau_mps=-1.0)
+    az = np.full(200, 9.81)
+    az[100] = np.nan
+    p2.add_imu(np.arange(200) * 10_000_000, az)
+    assert p2.classifications == [] and p2.n_nan == 1
+    p2.add_imu(np.arange(200, 330) * 10_000_000 + 2_000_000_000, np.full(130, 9.81))
+    assert p2.n_gaps == 1 and len(p2.classifications) == 1
+
+
+def test_knn_vote_shares(tiny_world):
+    knn = KNNTerrainClassifier(k=8, rng=0).fit(tiny_world["F"], tiny_world["L"])
+    P = knn.predict_proba(tiny_world["F"][:5])
+    np.testing.assert_allclose((P * 8) % 1, 0, atol=1e-12)
