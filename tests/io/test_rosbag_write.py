@@ -14,6 +14,7 @@ from terragp.errors import LogReadError, OutputExistsError
 from terragp.io import (
     GRIDMAP_TOPIC,
     MAP_TOPIC,
+    META_TOPIC,
     PATH_TOPIC,
     PREDICTED_PATH_TOPIC,
     PREDICTED_POSE_TOPIC,
@@ -259,7 +260,10 @@ def test_topics_follow_config(tmp_path):
     log = _demo_log(with_orientation=False)
     out = write_demonstration_log(log, tmp_path / "demo", config=cfg)
     with AnyReader([out]) as r:
-        assert {c.topic for c in r.connections} == {"/stereo/points2", "/vo", "/pad", "/tf_static"}
+        assert {c.topic: c.msgtype for c in r.connections} == {
+            "/stereo/points2": "sensor_msgs/msg/PointCloud2", "/vo": "nav_msgs/msg/Odometry",
+            "/pad": "sensor_msgs/msg/Joy", "/tf_static": "tf2_msgs/msg/TFMessage",
+            META_TOPIC: "std_msgs/msg/String"}
     back = read_demonstration_log(out, cfg)
     assert back.imu is None and back.ground_truth is None and len(back.clouds) == 5
 
@@ -335,3 +339,30 @@ def test_read_map_bag_circular_buffer_and_row_major(tmp_path):
     assert grids.origin_xy_m == (-1.0, -0.75) and grids.occupancy is None
     with pytest.raises(LogReadError, match="no grid_map_msgs/GridMap on /nope"):
         read_map_bag(tmp_path / "other", topic="/nope")
+
+
+@pytest.mark.parametrize("flavour", ["ros1", "mcap"])
+def test_meta_and_terrain_labels_survive(tmp_path, flavour):
+    log = _demo_log(with_orientation=False)
+    meta = {"source": "terragp.sim", "arena": {"seed": np.int64(3), "size_m": 20.0},
+            "offsets": np.array([1.0, 2.0])}
+    log = DemonstrationLog(log.clouds, log.odometry, log.imu, log.button_stamps_ns,
+                           log.camera_extrinsic, meta=meta)
+    back = read_demonstration_log(write_demonstration_log(log, tmp_path / bag_name(flavour, "d"),
+                                                          flavour))
+    assert back.meta["arena"] == {"seed": 3, "size_m": 20.0} and back.meta["offsets"] == [1, 2]
+    assert back.meta["recorded_source"] == "terragp.sim"
+    assert back.meta["source"] == str(tmp_path / bag_name(flavour, "d"))
+    n = 12
+    labels = np.array(["grass"] * 5 + ["asphalt"] * 7)
+    drive = DriveLog(
+        commands=CommandSeries(SEC + np.arange(n, dtype=np.int64) * SEC // 10, np.ones(n),
+                               np.zeros(n)),
+        imu=ImuSeries(SEC + np.arange(n, dtype=np.int64) * SEC // 10, np.zeros((n, 3)),
+                      np.zeros((n, 3))),
+        pose=_poses(n, SEC, SEC // 10), terrain=labels, track_width_m=0.6)
+    out = write_drive_log(drive, tmp_path / bag_name(flavour, "drive"), flavour)
+    back_drive = read_drive_log(out)
+    np.testing.assert_array_equal(back_drive.terrain, labels)
+    assert back_drive.meta["recorded_track_width_m"] == 0.6
+    assert list(np.unique(read_drive_log(out, terrain="ice").terrain)) == ["ice"]

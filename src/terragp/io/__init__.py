@@ -21,6 +21,7 @@ from terragp.io.bag_read import (
 from terragp.io.bag_write import (
     GRIDMAP_TOPIC,
     MAP_TOPIC,
+    META_TOPIC,
     PATH_TOPIC,
     PREDICTED_PATH_TOPIC,
     PREDICTED_POSE_TOPIC,
@@ -72,6 +73,7 @@ __all__ = [
     "PATH_TOPIC",
     "PREDICTED_PATH_TOPIC",
     "PREDICTED_POSE_TOPIC",
+    "META_TOPIC",
     "RosbagsNotInstalledError",
     # point-cloud files
     "POINT_CLOUD_SUFFIXES",

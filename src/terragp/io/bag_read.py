@@ -391,6 +391,35 @@ class _TfCollector:
         return None
 
 
+META_TOPIC = "/terragp/meta"  # written by terragp.io.bag_write: one std_msgs/String of JSON
+
+
+def _recorded_meta(reader: Any, bag: Path) -> dict[str, Any]:
+    """The JSON provenance terragp's writers leave on :data:`META_TOPIC`, or ``{}``."""
+    import json
+
+    conns = [c for c in reader.connections
+             if c.topic == META_TOPIC and c.msgtype == "std_msgs/msg/String"]
+    if not conns:
+        return {}
+    found: dict[str, Any] = {}
+    _iterate(reader, bag, {META_TOPIC: lambda msg, t: found.setdefault("text", msg.data)}, conns)
+    try:
+        data = json.loads(found.get("text", "{}"))
+    except ValueError:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _merge_meta(recorded: dict[str, Any], info: dict[str, Any]) -> dict[str, Any]:
+    """The recorder's ``meta`` (e.g. a simulator's settings), then what this reader found."""
+    meta = dict(recorded.get("meta") or {})
+    if "source" in meta:
+        meta["recorded_source"] = meta.pop("source")
+    meta.update(info)
+    return meta
+
+
 def _check_clouds_have_odometry(clouds: list[PointCloudFrame], odom: PoseSeries, bag: Path,
                                 cfg: Config) -> tuple[list[PointCloudFrame], int]:
     tol_ns = int(round(cfg.timing.odometry_tolerance_s * 1e9))
@@ -490,6 +519,7 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
         if use_tf:
             handlers[tp.tf_static] = tf
         counts = _iterate(reader, path, handlers, conns)
+        recorded = _recorded_meta(reader, path)
 
     if clouds.count == 0:
         raise LogReadError(f"{path}: topic {tp.clouds} holds no point clouds")
@@ -533,7 +563,7 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
     else:
         extrinsic, source = cfg.camera.extrinsic(), "config"
 
-    meta: dict[str, Any] = {
+    meta = _merge_meta(recorded, {
         "source": str(path),
         "flavour": _flavour_of(path),
         "topics": {"clouds": tp.clouds, "odometry": tp.odometry, "joy": tp.joy, "imu": tp.imu,
@@ -543,7 +573,7 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
         "clouds_dropped_empty": len(clouds.empty),
         "clouds_dropped_without_odometry": dropped,
         **imu_info,
-    }
+    })
     return DemonstrationLog(clouds=frames, odometry=odometry, imu=imu_series,
                             button_stamps_ns=buttons, camera_extrinsic=extrinsic,
                             ground_truth=ground_truth, meta=meta)
@@ -587,7 +617,8 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
     config : Config, optional
     terrain : str, optional
         Terrain label of the whole drive (``motion train --bag BAG:TERRAIN``); fills
-        ``DriveLog.terrain`` for every command step.
+        ``DriveLog.terrain`` for every command step. Without it, a bag written by
+        :func:`~terragp.io.write_drive_log` gives back its per-step labels, if it had any.
 
     Raises
     ------
@@ -622,6 +653,7 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
                               "topics.odometry")
         imu, odom = _ImuCollector(cfg), _PoseCollector(cfg)
         _iterate(reader, path, {tp.cmd: on_cmd, tp.imu: imu, tp.odometry: odom}, conns)
+        recorded = _recorded_meta(reader, path)
 
     stamps = np.asarray(cmd_stamps, dtype=np.int64)
     if stamps.size == 0:
@@ -633,9 +665,15 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
     imu_series, imu_info = imu.series(path, tp.imu)
     pose = odom.series(path, tp.odometry)
     labels = None if terrain is None else np.full(stamps.size, str(terrain))
-    meta = {"source": str(path), "flavour": _flavour_of(path),
-            "topics": {"cmd": tp.cmd, "imu": tp.imu, "odometry": tp.odometry},
-            "terrain": terrain, **imu_info}
+    recorded_terrain = recorded.get("terrain")
+    if (labels is None and isinstance(recorded_terrain, list)
+            and len(recorded_terrain) == stamps.size):
+        labels = np.asarray([str(x) for x in recorded_terrain])  # per-step labels of a terragp bag
+    meta = _merge_meta(recorded, {
+        "source": str(path), "flavour": _flavour_of(path),
+        "topics": {"cmd": tp.cmd, "imu": tp.imu, "odometry": tp.odometry},
+        "terrain": terrain, "recorded_track_width_m": recorded.get("track_width_m"),
+        **imu_info})
     return DriveLog(commands=CommandSeries(stamp_ns=stamps, linear_x=v, angular_z=w),
                     imu=imu_series, pose=pose, track_width_m=cfg.motion.track_width_m,
                     terrain=labels, meta=meta)

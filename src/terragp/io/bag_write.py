@@ -64,6 +64,7 @@ __all__ = [
     "PATH_TOPIC",
     "PREDICTED_PATH_TOPIC",
     "PREDICTED_POSE_TOPIC",
+    "META_TOPIC",
 ]
 
 MAP_TOPIC = "/terragp/traversability_map"
@@ -71,6 +72,7 @@ GRIDMAP_TOPIC = "/terragp/grid_map"
 PATH_TOPIC = "/terragp/path"
 PREDICTED_PATH_TOPIC = "/terragp/predicted_path"
 PREDICTED_POSE_TOPIC = "/terragp/predicted_pose"
+META_TOPIC = "/terragp/meta"
 
 _JOY_BUTTONS_MIN = 11  # an Xbox-style pad
 _JOY_RELEASE_NS = 100_000_000  # the button is released 0.1 s after each press
@@ -249,8 +251,28 @@ def _add_tf_static(w: _BagWriter, topic: str, parent: str, child: str, t_pc: np.
     w.add(topic, stamp, t["tf2_msgs/msg/TFMessage"](transforms=[tr]))
 
 
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
 def _meta_json(meta: dict) -> str:
-    return json.dumps(meta, default=str, sort_keys=True)[:100_000]
+    return json.dumps(meta, default=_json_default, sort_keys=True)
+
+
+def _add_meta(w: _BagWriter, kind: str, payload: dict[str, Any]) -> None:
+    """Provenance as one latched ``std_msgs/String`` of JSON on :data:`META_TOPIC` (all flavours)
+    and, for ROS 2, in ``metadata.yaml``'s ``custom_data``."""
+    text = _meta_json({"kind": kind, **payload})
+    w.topic(META_TOPIC, "std_msgs/msg/String", latched=True)
+    stamp = min((m[0] for m in w.messages), default=0)
+    w.add(META_TOPIC, stamp, w.ts.types["std_msgs/msg/String"](data=text))
+    w.custom["terragp.kind"] = kind
+    if len(text) < 100_000:
+        w.custom["terragp.meta"] = text
 
 
 # ------------------------------------------------------------------------------- writers
@@ -265,7 +287,9 @@ def write_demonstration_log(log: DemonstrationLog, path: str | Path, flavour: st
     ``sensor_msgs/Imu`` (covariances all zero = unknown; ``orientation_covariance[0] = -1`` when
     the log has no orientation), each button press as a ``sensor_msgs/Joy`` message with button
     ``config.joy.button`` pressed, then released 0.1 s later, and the camera extrinsic as a
-    static transform ``camera.base_frame -> cloud frame`` on ``topics.tf_static``.
+    static transform ``camera.base_frame -> cloud frame`` on ``topics.tf_static``. ``log.meta``
+    travels as JSON on :data:`META_TOPIC` (``std_msgs/String``), which the reader merges back
+    into ``meta`` (a simulator's settings survive the trip).
 
     Returns
     -------
@@ -314,8 +338,7 @@ def write_demonstration_log(log: DemonstrationLog, path: str | Path, flavour: st
     frames = sorted({c.frame_id for c in log.clouds})
     if len(frames) == 1 and frames[0] != cfg.camera.base_frame:
         _add_tf_static(w, tp.tf_static, cfg.camera.base_frame, frames[0], log.camera_extrinsic, t0)
-    w.custom["terragp.meta"] = _meta_json(log.meta)
-    w.custom["terragp.kind"] = "demonstration"
+    _add_meta(w, "demonstration", {"meta": log.meta})
     return w.close()
 
 
@@ -326,8 +349,9 @@ def write_drive_log(log: DriveLog, path: str | Path, flavour: str = "mcap",
 
     Commands go to ``topics.cmd`` as ``geometry_msgs/TwistStamped`` (or plain ``Twist`` when
     ``config.motion.command_type`` is ``"Twist"``), the IMU to ``topics.imu`` as
-    ``sensor_msgs/Imu`` and the pose to ``topics.odometry`` as ``nav_msgs/Odometry``. ROS 2 bags
-    carry the terrain labels, if any, in their ``custom_data`` (``terragp.terrain``).
+    ``sensor_msgs/Imu`` and the pose to ``topics.odometry`` as ``nav_msgs/Odometry``. The
+    per-step terrain labels (if any), the track width and ``log.meta`` travel as JSON on
+    :data:`META_TOPIC`; :func:`~terragp.io.read_drive_log` restores the labels.
 
     Raises
     ------
@@ -357,11 +381,9 @@ def write_drive_log(log: DriveLog, path: str | Path, flavour: str = "mcap",
         w.add(tp.cmd, int(stamp), msg)
     _add_imu(w, tp.imu, log.imu)
     _add_pose_series(w, tp.odometry, log.pose)
-    w.custom["terragp.kind"] = "drive"
-    w.custom["terragp.track_width_m"] = repr(float(log.track_width_m))
-    if log.terrain is not None:
-        w.custom["terragp.terrain"] = json.dumps([str(x) for x in log.terrain])[:1_000_000]
-    w.custom["terragp.meta"] = _meta_json(log.meta)
+    _add_meta(w, "drive", {
+        "meta": log.meta, "track_width_m": float(log.track_width_m),
+        "terrain": None if log.terrain is None else [str(x) for x in log.terrain]})
     return w.close()
 
 
