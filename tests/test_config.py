@@ -60,7 +60,8 @@ def load_config_text(text: str) -> Config:
 def test_partial_file_keeps_defaults(tmp_path):
     (tmp_path / "c.yaml").write_text("timing:\n  odometry_tolerance_s: 1\n")
     cfg = load_config(tmp_path / "c.yaml")
-    assert cfg.timing.odometry_tolerance_s == 1.0 and isinstance(cfg.timing.odometry_tolerance_s, float)
+    tol = cfg.timing.odometry_tolerance_s
+    assert tol == 1.0 and isinstance(tol, float)
     assert cfg.grid == Config().grid
     (tmp_path / "empty.yaml").write_text("")
     assert load_config(tmp_path / "empty.yaml") == Config()

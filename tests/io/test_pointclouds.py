@@ -13,7 +13,9 @@ from terragp.io import read_point_cloud, read_point_fields, read_points, write_p
 from terragp.io.pointclouds import _lzf_literal, lzf_decompress
 
 PTS = np.array([[0.5, -1.25, 2.0], [1e-3, 3.5, -0.75], [10.0, 0.0, 1.0], [-2.5, 2.5, 0.125]])
-MONOFORCE = Path(__file__).parents[3] / "shared/data/monoforce/husky/clouds/1666877643_267394304.npz"
+# ../shared/data from the project root (see shared/data/README.md)
+MONOFORCE = (Path(__file__).parents[3] / "shared/data/monoforce/husky/clouds"
+             / "1666877643_267394304.npz")
 
 
 @pytest.mark.parametrize("suffix", [".pcd", ".ply", ".npy", ".npz"])
@@ -118,7 +120,8 @@ end_header
 3 0 1 2
 """
     (tmp_path / "a.ply").write_text(text)
-    np.testing.assert_array_equal(read_points(tmp_path / "a.ply"), [[0, 0, 0], [1, 0, 0], [0, 1, 0.5]])
+    np.testing.assert_array_equal(read_points(tmp_path / "a.ply"),
+                                  [[0, 0, 0], [1, 0, 0], [0, 1, 0.5]])
     assert read_point_fields(tmp_path / "a.ply")["red"].tolist() == [255, 128, 0]
 
 
@@ -140,10 +143,12 @@ def test_npy_layouts(tmp_path):
     np.testing.assert_array_equal(read_points(tmp_path / "n4.npy"), PTS)
     assert read_point_fields(tmp_path / "n4.npy").dtype.names == ("x", "y", "z", "c3")
     np.save(tmp_path / "tr.npy", np.tile(PTS, (2, 1)).T)  # shape (3, 8): transposed
-    with pytest.raises(LogReadError, match=r"shape \(3, 8\), which looks transposed.*save points.T"):
+    with pytest.raises(LogReadError,
+                       match=r"shape \(3, 8\), which looks transposed.*save points.T"):
         read_points(tmp_path / "tr.npy")
     np.save(tmp_path / "flat.npy", PTS.ravel())
-    with pytest.raises(LogReadError, match=r"has shape \(12,\); expected an \(N, 3\) or \(N, C >= 3\)"):
+    with pytest.raises(LogReadError,
+                       match=r"has shape \(12,\); expected an \(N, 3\) or \(N, C >= 3\)"):
         read_points(tmp_path / "flat.npy")
     np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
     with pytest.raises(LogReadError, match="cannot load without pickle"):
@@ -178,7 +183,8 @@ def test_monoforce_sample():
 
 def test_stamp_from_file_name(tmp_path):
     write_point_cloud(tmp_path / "1700000000_000000042.pcd", PTS)
-    assert read_point_cloud(tmp_path / "1700000000_000000042.pcd").stamp_ns == 1700000000 * 10**9 + 42
+    stamp = read_point_cloud(tmp_path / "1700000000_000000042.pcd").stamp_ns
+    assert stamp == 1700000000 * 10**9 + 42
     write_point_cloud(tmp_path / "scan.ply", PTS)
     c = read_point_cloud(tmp_path / "scan.ply", frame_id="velodyne")
     assert c.stamp_ns == 0 and c.frame_id == "velodyne"
@@ -188,7 +194,8 @@ def test_errors(tmp_path):
     with pytest.raises(LogReadError, match="not found"):
         read_points(tmp_path / "none.pcd")
     (tmp_path / "x.las").write_bytes(b"LASF")
-    with pytest.raises(LogReadError, match=r"unknown point-cloud suffix '.las'; terragp reads .pcd"):
+    with pytest.raises(LogReadError,
+                       match=r"unknown point-cloud suffix '.las'; terragp reads .pcd"):
         read_points(tmp_path / "x.las")
     (tmp_path / "bad.pcd").write_text("hello\nworld\n")
     with pytest.raises(LogReadError, match="no DATA line"):

@@ -41,7 +41,8 @@ def test_garbage_ros1_bag(tmp_path):
 @pytest.mark.parametrize("flavour", ["ros1", "sqlite3", "mcap"])
 def test_truncated_bag(tmp_path, flavour):
     bag = plain.write_plain_demo(tmp_path / name(flavour), flavour)
-    target = bag if flavour == "ros1" else next(p for p in bag.iterdir() if p.suffix in (".db3", ".mcap"))
+    target = bag if flavour == "ros1" else next(
+        p for p in bag.iterdir() if p.suffix in (".db3", ".mcap"))
     _truncate(target, 0.5)
     with pytest.raises(LogReadError, match=r"truncated or corrupt.*reindex"):
         read_demonstration_log(bag, CFG)

@@ -104,7 +104,8 @@ def test_demonstration_round_trip(tmp_path, flavour):
 def test_drive_round_trip(tmp_path, flavour, command_type):
     n_cmd, n_imu = 20, 100
     cmds = CommandSeries(stamp_ns=SEC + np.arange(n_cmd, dtype=np.int64) * SEC // 20,
-                         linear_x=np.linspace(0.1, 1.0, n_cmd), angular_z=np.linspace(-0.3, 0.3, n_cmd))
+                         linear_x=np.linspace(0.1, 1.0, n_cmd),
+                         angular_z=np.linspace(-0.3, 0.3, n_cmd))
     st = SEC + np.arange(n_imu, dtype=np.int64) * SEC // 100
     imu = ImuSeries(st, np.c_[np.zeros(n_imu), np.zeros(n_imu), 9.81 + np.sin(np.arange(n_imu))],
                     np.zeros((n_imu, 3)))
@@ -132,7 +133,8 @@ def _read_all(bag: Path) -> dict[str, tuple[str, list]]:
     out: dict[str, tuple[str, list]] = {}
     with AnyReader([bag]) as r:
         for conn, _t, raw in r.messages():
-            out.setdefault(conn.topic, (conn.msgtype, []))[1].append(r.deserialize(raw, conn.msgtype))
+            msg = r.deserialize(raw, conn.msgtype)
+            out.setdefault(conn.topic, (conn.msgtype, []))[1].append(msg)
     return out
 
 
@@ -192,7 +194,8 @@ def test_map_bag_is_latched(tmp_path):
 
 
 def test_map_bag_input_checks(tmp_path):
-    with pytest.raises(ValueError, match=r"entropy has shape \(2, 3\), but traversability has \(3, 2\)"):
+    with pytest.raises(ValueError,
+                       match=r"entropy has shape \(2, 3\), but traversability has \(3, 2\)"):
         write_map_bag(tmp_path / "m", np.ones((3, 2)), entropy=np.ones((2, 3)),
                       origin_xy_m=(0, 0), cell_size_m=1.0)
     with pytest.raises(ValueError, match="must end in .bag"):
@@ -216,7 +219,8 @@ def test_path_bag(tmp_path, flavour):
     assert mt == "nav_msgs/msg/Path" and path.header.frame_id == "odom"
     got = np.array([[p.pose.position.x, p.pose.position.y] for p in path.poses])
     np.testing.assert_allclose(got, poses.position[:, :2])
-    assert [p.header.stamp.sec * SEC + p.header.stamp.nanosec for p in path.poses] == list(poses.stamp_ns)
+    stamps = [p.header.stamp.sec * SEC + p.header.stamp.nanosec for p in path.poses]
+    assert stamps == list(poses.stamp_ns)
     mt, pws = msgs[PREDICTED_POSE_TOPIC]
     assert mt == "geometry_msgs/msg/PoseWithCovarianceStamped" and len(pws) == 5
     c6 = np.asarray(pws[2].pose.covariance).reshape(6, 6)
