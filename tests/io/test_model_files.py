@@ -216,3 +216,24 @@ def test_training_hash_is_sensitive():
     assert hash_training_data(X, y) != hash_training_data(X, 1 - y)
     assert hash_training_data(X, y) != hash_training_data(X.astype(np.float32), y)
     assert hash_training_data(X, y) == hash_training_data(X.copy(), y.copy())
+
+
+def test_fitted_gp_classifier_round_trip(tmp_path):
+    """The GP core's (arrays, meta) state survives a model file unchanged."""
+    from terragp.gp import GPClassifier
+    from terragp.gp.kernels import berczi_kernel
+    from terragp.gp.means import LogMean
+    from terragp.gp.serialize import estimator_from_state, estimator_to_state
+
+    rng = np.random.default_rng(0)
+    Xg = rng.normal(size=(30, 25))
+    yg = (np.linalg.norm(Xg, axis=1) > 5).astype(int)
+    clf = GPClassifier(kernel=berczi_kernel(theta3=1.0, theta4=1.0),
+                       mean=LogMean(theta1=1.0, theta2=1.0), optimizer=None).fit(Xg, yg)
+    arrays, meta = estimator_to_state(clf)
+    save_model(tmp_path / "gpc.npz", "traversability", arrays, meta,
+               training_data_sha256=hash_training_data(Xg, yg))
+    arrays2, meta2 = load_model(tmp_path / "gpc.npz", "traversability")
+    assert meta2 == meta
+    clf2 = estimator_from_state(arrays2, meta2)
+    np.testing.assert_allclose(clf2.predict_proba(Xg), clf.predict_proba(Xg), rtol=0, atol=1e-10)
