@@ -20,7 +20,7 @@ from terragp.config import (
 
 def test_defaults_match_the_seed():
     cfg = load_config(None)
-    assert cfg.grid.cells == 5 and cfg.grid.cell_size_m == 0.25
+    assert cfg.grid.n_cells == 5 and cfg.grid.cell_size_m == 0.25
     assert cfg.topics.clouds == "/camera/points" and cfg.topics.odometry == "/odom"
     assert cfg.joy.button == 0 and cfg.timing.odometry_tolerance_s == 0.1
 
@@ -42,7 +42,7 @@ def test_default_extrinsic_is_a_down_looking_mast_camera():
 def test_yaml_round_trip(tmp_path):
     cfg = config_from_dict({"joy": {"button": 4}, "topics": {"imu": None},
                             "camera": {"matrix": np.eye(4).tolist()},
-                            "grid": {"cells": 7, "cell_size_m": 0.2}})
+                            "grid": {"n_cells": 7, "cell_size_m": 0.2}})
     text = dump_config(cfg)
     (tmp_path / "c.yaml").write_text(text)
     back = load_config(tmp_path / "c.yaml")
@@ -78,7 +78,8 @@ def test_partial_file_keeps_defaults(tmp_path):
     ("camera:\n  rotation_xyzw: [0, 0, 0, 2]\n", r"unit quaternion"),
     ("camera:\n  source: tf\n", r"camera.source must be one of 'config', 'tf_static'"),
     ("motion:\n  command_type: twist\n", r"motion.command_type must be one of"),
-    ("grid:\n  cells: 0\n", r"grid.cells must be > 0"),
+    ("grid:\n  n_cells: 0\n", r"grid.n_cells must be > 0"),
+    ("grid:\n  height_reference: ground\n", r"grid.height_reference must be one of 'support'"),
     ("joy:\n  button: -1\n", r"joy.button must be a button index >= 0"),
     ("- a\n- b\n", r"must be a mapping"),
     ("topics: [\n", r"not valid YAML"),
@@ -114,3 +115,16 @@ def test_override_config():
         override_config(Config(), {"nope.x": 1})
     with pytest.raises(ConfigError, match="joy.button must be an integer"):
         override_config(Config(), {"joy.button": "3"})
+
+
+def test_sections_build_the_pipeline_configs():
+    """grid and labelling carry exactly the fields (and defaults) of the traversability
+    pipeline's PatchConfig and LabelConfig, so a YAML file configures the pipeline directly."""
+    import dataclasses
+
+    from terragp.terrain.labels import LabelConfig
+    from terragp.terrain.patches import PatchConfig
+
+    cfg = Config()
+    assert PatchConfig(**dataclasses.asdict(cfg.grid)) == PatchConfig()
+    assert LabelConfig(**dataclasses.asdict(cfg.labelling)) == LabelConfig()

@@ -150,28 +150,43 @@ class TimingConfig:
 
 @dataclass(frozen=True)
 class GridConfig:
-    """Terrain patch: ``cells`` x ``cells`` cells of ``cell_size_m`` centred on a pose (seed 000:
-    5 x 5 cells of 0.25 m, a 1.25 m patch). ``min_points_per_cell``: density threshold."""
+    """Terrain patch: ``n_cells`` x ``n_cells`` cells of ``cell_size_m`` centred on a pose
+    (seed 000: 5 x 5 cells of 0.25 m, a 1.25 m patch).
 
-    cells: int = 5
+    The fields are those of :class:`terragp.terrain.patches.PatchConfig`
+    (``PatchConfig(**dataclasses.asdict(cfg.grid))``): ``min_points_per_cell`` is the density
+    threshold, ``ground_offset_m`` the height of the pose frame above flat ground,
+    ``history_frames`` the clouds kept in the rolling local map, ``height_reference`` what cell
+    heights are measured from (``"support"``: the patch's border cells; ``"pose"``: the pose
+    height minus ``ground_offset_m``).
+    """
+
+    n_cells: int = 5
     cell_size_m: float = 0.25
     min_points_per_cell: int = 3
+    ground_offset_m: float = 0.0
+    history_frames: int = 50
+    height_reference: Literal["support", "pose"] = "support"
 
 
 @dataclass(frozen=True)
 class LabellingConfig:
     """Labels from a demonstration (seed 000, Fig. 5).
 
-    Poses driven over are traversable. At a button press, ``ahead_count`` poses are added in
-    front of the robot, the first ``ahead_start_m`` ahead and then every ``ahead_spacing_m``,
-    and labelled untraversable. ``traversed_spacing_m``: spacing of the traversable poses taken
-    along the driven path.
+    Poses driven over are traversable, one every ``pose_spacing_m`` of travel. At a button
+    press, ``ahead_count`` poses are added in front of the robot, the first ``ahead_start_m``
+    ahead and then every ``ahead_spacing_m``, and labelled untraversable; a press further than
+    ``max_press_gap_s`` from every odometry pose is skipped. The fields are those of
+    :class:`terragp.terrain.labels.LabelConfig` (``LabelConfig(**dataclasses.asdict(
+    cfg.labelling))``); the defaults reproduce the paper's counts (7726 traversable patches over
+    258 m; 751 untraversable from 16 presses).
     """
 
-    ahead_count: int = 4
-    ahead_spacing_m: float = 0.25
-    ahead_start_m: float = 1.0
-    traversed_spacing_m: float = 0.15
+    pose_spacing_m: float = 0.033
+    ahead_start_m: float = 0.45
+    ahead_spacing_m: float = 0.03
+    ahead_count: int = 47
+    max_press_gap_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -214,7 +229,7 @@ def _validate(cfg: Config) -> None:
     if cfg.joy.button < 0:
         raise ConfigError(f"joy.button must be a button index >= 0, got {cfg.joy.button}")
     positive("timing.odometry_tolerance_s", cfg.timing.odometry_tolerance_s)
-    positive("grid.cells", cfg.grid.cells)
+    positive("grid.n_cells", cfg.grid.n_cells)
     positive("grid.cell_size_m", cfg.grid.cell_size_m)
     if cfg.grid.min_points_per_cell < 0:
         raise ConfigError(
@@ -225,7 +240,9 @@ def _validate(cfg: Config) -> None:
     if cfg.labelling.ahead_start_m < 0:
         raise ConfigError(
             f"labelling.ahead_start_m must be >= 0, got {cfg.labelling.ahead_start_m}")
-    positive("labelling.traversed_spacing_m", cfg.labelling.traversed_spacing_m)
+    positive("labelling.pose_spacing_m", cfg.labelling.pose_spacing_m)
+    positive("labelling.max_press_gap_s", cfg.labelling.max_press_gap_s)
+    positive("grid.history_frames", cfg.grid.history_frames)
     positive("motion.track_width_m", cfg.motion.track_width_m)
     _validate_camera(cfg.camera)
     for name in ("clouds", "odometry", "joy", "cmd", "tf_static"):
@@ -414,7 +431,7 @@ _SECTION_COMMENTS = {
     "camera": "T_base_camera: cloud frame -> base_link. Optical frames: z forward, x right, "
     "y down. source: config | tf_static.",
     "timing": "Odometry must lie within odometry_tolerance_s of each cloud stamp.",
-    "grid": "Terrain patch: cells x cells of cell_size_m (seed 000: 5 x 5 of 0.25 m).",
+    "grid": "Terrain patch: n_cells x n_cells of cell_size_m (seed 000: 5 x 5 of 0.25 m).",
     "labelling": "Untraversable poses added ahead of the robot at each button press.",
     "motion": "Drives: track width for twist -> side commands; "
     "command_type auto|Twist|TwistStamped.",
