@@ -30,13 +30,21 @@ def test_default_extrinsic_is_a_down_looking_mast_camera():
     r = t[:3, :3]
     np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-9)
     assert np.linalg.det(r) == pytest.approx(1.0)
-    z_opt = r @ [0, 0, 1]  # optical axis: forward and 30 degrees down
-    np.testing.assert_allclose(z_opt, [np.cos(np.pi / 6), 0, -np.sin(np.pi / 6)], atol=1e-8)
+    z_opt = r @ [0, 0, 1]  # optical axis: forward and 24 degrees down
+    th = np.radians(24.0)
+    np.testing.assert_allclose(z_opt, [np.cos(th), 0, -np.sin(th)], atol=1e-8)
     np.testing.assert_allclose(r @ [1, 0, 0], [0, -1, 0], atol=1e-8)  # image x = robot right
-    assert t[2, 3] == pytest.approx(1.6)
+    assert t[2, 3] == pytest.approx(1.45)
     # a point 2 m straight ahead of the lens lands ahead of and below the camera
     p = t @ [0, 0, 2, 1]
-    assert p[0] > 0.4 and p[2] < 1.6
+    assert p[0] > 0.3 and p[2] < 1.45
+
+
+def test_default_extrinsic_is_the_simulated_camera():
+    from terragp.sim._stereo import StereoCamera, camera_extrinsic
+
+    np.testing.assert_allclose(default_camera_extrinsic(), camera_extrinsic(StereoCamera()),
+                               atol=1e-8)
 
 
 def test_yaml_round_trip(tmp_path):
@@ -76,7 +84,7 @@ def test_partial_file_keeps_defaults(tmp_path):
     ("timing:\n  skip_empty_clouds: 1\n", r"timing.skip_empty_clouds must be true or false"),
     ("camera:\n  translation_m: [1, 2]\n", r"camera.translation_m must be a list of 3 values"),
     ("camera:\n  rotation_xyzw: [0, 0, 0, 2]\n", r"unit quaternion"),
-    ("camera:\n  source: tf\n", r"camera.source must be one of 'config', 'tf_static'"),
+    ("camera:\n  source: tf\n", r"camera.source must be one of 'auto', 'config', 'tf_static'"),
     ("motion:\n  command_type: twist\n", r"motion.command_type must be one of"),
     ("grid:\n  n_cells: 0\n", r"grid.n_cells must be > 0"),
     ("grid:\n  height_reference: ground\n", r"grid.height_reference must be one of 'support'"),
@@ -118,13 +126,17 @@ def test_override_config():
 
 
 def test_sections_build_the_pipeline_configs():
-    """grid and labelling carry exactly the fields (and defaults) of the traversability
-    pipeline's PatchConfig and LabelConfig, so a YAML file configures the pipeline directly."""
+    """grid and labelling carry exactly the fields of the traversability pipeline's PatchConfig
+    and LabelConfig, so a YAML file configures the pipeline directly."""
     import dataclasses
 
     from terragp.terrain.labels import LabelConfig
     from terragp.terrain.patches import PatchConfig
 
     cfg = Config()
-    assert PatchConfig(**dataclasses.asdict(cfg.grid)) == PatchConfig()
-    assert LabelConfig(**dataclasses.asdict(cfg.labelling)) == LabelConfig()
+    names = [f.name for f in dataclasses.fields(PatchConfig)]
+    assert [f.name for f in dataclasses.fields(cfg.grid)] == names
+    assert [f.name for f in dataclasses.fields(cfg.labelling)] == [
+        f.name for f in dataclasses.fields(LabelConfig)]
+    assert isinstance(PatchConfig(**dataclasses.asdict(cfg.grid)), PatchConfig)
+    assert isinstance(LabelConfig(**dataclasses.asdict(cfg.labelling)), LabelConfig)

@@ -67,10 +67,11 @@ def _mast_camera_rotation_xyzw(pitch_down_rad: float) -> tuple[float, float, flo
     return tuple(round(float(v), 9) for v in q)  # type: ignore[return-value]
 
 
-# A mast camera on a Grizzly-sized robot: 0.4 m ahead of base_link, 1.6 m up, looking forward and
-# 30 degrees down (seed 000's Bumblebee XB3 on a mast; values to replace with your robot's).
-_DEFAULT_CAMERA_TRANSLATION_M = (0.4, 0.0, 1.6)
-_DEFAULT_CAMERA_PITCH_DOWN_RAD = math.radians(30.0)
+# A mast camera on a Grizzly-sized robot: 0.3 m ahead of base_link, 1.45 m up, looking forward
+# and 24 degrees down (seed 000's Bumblebee XB3 on a mast, as terragp's simulated stereo camera;
+# values to replace with your robot's).
+_DEFAULT_CAMERA_TRANSLATION_M = (0.3, 0.0, 1.45)
+_DEFAULT_CAMERA_PITCH_DOWN_RAD = math.radians(24.0)
 
 
 @dataclass(frozen=True)
@@ -103,9 +104,10 @@ class CameraConfig:
 
     Give ``translation_m`` and ``rotation_xyzw`` (ROS quaternion order), or a full 4x4
     ``matrix`` (row-major nested lists), which then takes precedence. ``source`` chooses where
-    the extrinsic comes from: ``"config"`` (these values) or ``"tf_static"`` (the bag's
-    ``/tf_static`` transform from ``base_frame`` to the clouds' frame; an error if absent).
-    A cloud already in ``base_frame`` gets the identity either way.
+    the extrinsic comes from: ``"auto"`` (the bag's ``topics.tf_static`` chain from
+    ``base_frame`` to the clouds' frame if there is one, else these values), ``"config"``
+    (always these values) or ``"tf_static"`` (the bag's transform; an error if absent).
+    A cloud already in ``base_frame`` gets the identity in every case.
     """
 
     translation_m: tuple[float, float, float] = _DEFAULT_CAMERA_TRANSLATION_M
@@ -113,7 +115,7 @@ class CameraConfig:
         default_factory=lambda: _mast_camera_rotation_xyzw(_DEFAULT_CAMERA_PITCH_DOWN_RAD)
     )
     matrix: tuple[tuple[float, ...], ...] | None = None
-    source: Literal["config", "tf_static"] = "config"
+    source: Literal["auto", "config", "tf_static"] = "auto"
     base_frame: str = "base_link"
 
     def __post_init__(self) -> None:
@@ -186,7 +188,7 @@ class LabellingConfig:
     ahead_start_m: float = 0.45
     ahead_spacing_m: float = 0.03
     ahead_count: int = 47
-    max_press_gap_s: float = 1.0
+    max_press_gap_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -429,7 +431,7 @@ _SECTION_COMMENTS = {
     "topics": "Topic names in your bag (`terragp bag inspect BAG` lists them); null = absent.",
     "joy": "Index of the joystick button that marks untraversable terrain (rising edge).",
     "camera": "T_base_camera: cloud frame -> base_link. Optical frames: z forward, x right, "
-    "y down. source: config | tf_static.",
+    "y down. source: auto (tf_static if the bag has it, else these values) | config | tf_static.",
     "timing": "Odometry must lie within odometry_tolerance_s of each cloud stamp.",
     "grid": "Terrain patch: n_cells x n_cells of cell_size_m (seed 000: 5 x 5 of 0.25 m).",
     "labelling": "Untraversable poses added ahead of the robot at each button press.",

@@ -93,10 +93,17 @@ def test_demonstration_round_trip(tmp_path, flavour):
     else:
         np.testing.assert_allclose(back.imu.orientation, log.imu.orientation, atol=1e-12)
     np.testing.assert_allclose(back.ground_truth.position, log.ground_truth.position)
-    # the extrinsic travels as /tf_static and is recovered with camera.source = tf_static
+    # the extrinsic travels as /tf_static: "auto" (default) and "tf_static" recover it,
+    # "config" ignores it
+    np.testing.assert_allclose(back.camera_extrinsic, log.camera_extrinsic, atol=1e-9)
+    assert back.meta["camera_extrinsic_source"] == "/tf_static"
     tf_cfg = Config(joy=JoyConfig(button=3), camera=CameraConfig(source="tf_static"))
     np.testing.assert_allclose(read_demonstration_log(out, tf_cfg).camera_extrinsic,
                                log.camera_extrinsic, atol=1e-9)
+    own = Config(joy=JoyConfig(button=3), camera=CameraConfig(source="config"))
+    from_config = read_demonstration_log(out, own)
+    np.testing.assert_allclose(from_config.camera_extrinsic, own.camera.extrinsic())
+    assert from_config.meta["camera_extrinsic_source"] == "config"
 
 
 @pytest.mark.parametrize("flavour,command_type", [("ros1", "Twist"), ("sqlite3", "auto"),

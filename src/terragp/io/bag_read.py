@@ -463,8 +463,10 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
     (``nav_msgs/Odometry``, used when present).
 
     Clouds stay in their own frame (``PointCloudFrame.frame_id``, typically a camera optical
-    frame); ``camera_extrinsic`` maps them to ``base_link`` (from ``config.camera``, or from the
-    bag's ``/tf_static`` with ``camera.source: tf_static``). Non-finite points are dropped.
+    frame); ``camera_extrinsic`` maps them to ``base_link``: by default (``camera.source:
+    auto``) from the bag's ``/tf_static`` when it holds a chain from ``camera.base_frame`` to the
+    clouds' frame, else from ``config.camera`` (``meta["camera_extrinsic_source"]`` says which).
+    Non-finite points are dropped.
 
     Parameters
     ----------
@@ -504,7 +506,9 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
         if have_gt:
             conns += _connections(reader, path, tp.ground_truth, ODOMETRY_TYPES, "ground truth",
                                   "topics.ground_truth")
-        use_tf = cfg.camera.source == "tf_static"
+        use_tf = cfg.camera.source == "tf_static" or (
+            cfg.camera.source == "auto" and any(
+                c.topic == tp.tf_static and c.msgtype in TF_TYPES for c in reader.connections))
         if use_tf:
             conns += _connections(reader, path, tp.tf_static, TF_TYPES, "static transforms",
                                   "topics.tf_static")
@@ -550,17 +554,16 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
     base = cfg.camera.base_frame
     if cloud_frame == base:
         extrinsic, source = np.eye(4), "identity (clouds already in base frame)"
-    elif use_tf:
-        found = tf.lookup(base, cloud_frame)
-        if found is None:
-            known = ", ".join(f"{a}->{b}" for a, b in sorted(tf.edges)) or "none"
-            raise LogReadError(
-                f"{path}: {tp.tf_static} has no transform chain from {base!r} to the clouds' "
-                f"frame {cloud_frame!r} (static transforms: {known}); set camera.source: config "
-                f"and give the extrinsic, or fix camera.base_frame"
-            )
+    elif use_tf and (found := tf.lookup(base, cloud_frame)) is not None:
         extrinsic, source = found, f"{tp.tf_static}"
-    else:
+    elif cfg.camera.source == "tf_static":
+        known = ", ".join(f"{a}->{b}" for a, b in sorted(tf.edges)) or "none"
+        raise LogReadError(
+            f"{path}: {tp.tf_static} has no transform chain from {base!r} to the clouds' "
+            f"frame {cloud_frame!r} (static transforms: {known}); set camera.source: config "
+            f"and give the extrinsic, or fix camera.base_frame"
+        )
+    else:  # "config", or "auto" without a usable static transform
         extrinsic, source = cfg.camera.extrinsic(), "config"
 
     meta = _merge_meta(recorded, {
