@@ -102,8 +102,9 @@ def _train_windows(logs: dict[str, DriveLog], tau: float):
         w = vibration_windows(log.imu, speed_stamp_ns=log.imu.stamp_ns, speed_mps=v, tau_mps=tau)
         F.append(w.features)
         L += [name] * w.features.shape[0]
-        # groups: consecutive blocks of 40 windows of a drive (about 50 s), for the held-out split
-        G.append(gi * 10_000 + np.arange(w.features.shape[0]) // 40)
+        # groups: consecutive blocks of 10 windows of a drive (about 13 s) for the cross-validated
+        # confusion, so that neighbouring (correlated) windows stay in one fold
+        G.append(gi * 10_000 + np.arange(w.features.shape[0]) // 10)
     return np.vstack(F), np.array(L), np.concatenate(G)
 
 
@@ -487,7 +488,7 @@ def evaluate_borealtc(data_dir: str | Path, out_dir: str | Path, force: bool = F
         f"({te.size} windows), {len(runs) - n_runs_test} training runs ({tr.size} windows, "
         f"subsampled to {sub.size}, stratified)",
         f"- Bayes filter: 2-step, eqs. (12)-(13), over each test run's windows in time order, with "
-        f"the confusion of a run-grouped hold-out inside the training set",
+        f"the confusion of a run-grouped 3-fold cross validation inside the training set",
         f"- GP classifier kernel: `{gpc.kernel_fitted_}`",
         f"- total run time {total:.1f} s",
         "",

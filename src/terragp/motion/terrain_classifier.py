@@ -2,8 +2,8 @@
 the 2-step Bayes filter (seed 001, Sec. 4.2), and the k-NN alternative of Sec. 5.2.
 
 Both classifiers share one shell: features are log-magnitudes, standardised on the training set;
-a held-out part of the training data (by group, e.g. by run, when groups are given) gives the
-confusion matrix the Bayes filter of eq. (13) needs; the final model is refitted on all data.
+cross validation on the training data (folds by group, e.g. by run, when groups are given) gives
+the confusion matrix the Bayes filter of eq. (13) needs; the final model is fitted on all data.
 """
 
 from __future__ import annotations
@@ -43,18 +43,20 @@ class TerrainClassifier:
     ----------
     n_max : int
         At most this many training windows (a random subsample, stratified by class).
-    holdout : float
-        Fraction of the training data (of its groups, when given) held out for the confusion
-        matrix; 0 disables it (the filter then trusts the classifier).
+    cv_folds : int
+        The confusion matrix the Bayes filter needs is estimated by ``cv_folds``-fold cross
+        validation on the training data (folds by group, when groups are given, so correlated
+        windows stay together): every window is classified once by a model that did not see its
+        group. 0 disables it (the filter then trusts the classifier).
     p_stay : float
         Stay probability of the default transition tensor (:func:`terragp.filters.bayes.transition_tensor`).
     rng : numpy Generator, int or None
     """
 
-    def __init__(self, n_max: int = 1500, holdout: float = 0.25, p_stay: float = 0.9,
+    def __init__(self, n_max: int = 1500, cv_folds: int = 3, p_stay: float = 0.9,
                  rng: RNGLike = 0) -> None:
         self.n_max = int(n_max)
-        self.holdout = float(holdout)
+        self.cv_folds = int(cv_folds)
         self.p_stay = float(p_stay)
         self.rng = rng
 
@@ -94,12 +96,18 @@ class TerrainClassifier:
         X = (X - self.mu_) / self.sd_
         C = self.classes_.size
         self.confusion_ = None
-        if self.holdout > 0:
-            tr, te = self._split(y, g, gen)
-            if te.size and np.unique(y[tr]).size == C:
+        if self.cv_folds >= 2:
+            folds = self._folds(y, g, gen)
+            M = np.zeros((C, C))
+            for f in range(self.cv_folds):
+                te = np.flatnonzero(folds == f)
+                tr = np.flatnonzero(folds != f)
+                if te.size == 0 or np.unique(y[tr]).size < 2:
+                    continue
                 m = self._fit_model(X[tr], y[tr], gen, final=False)
                 pred = np.argmax(self._proba(m, X[te]), axis=1)
-                self.confusion_ = confusion_counts(y[te], pred, C)
+                M += confusion_counts(y[te], pred, C)
+            self.confusion_ = M if M.sum() > 0 else None
         self.model_ = self._fit_model(X, y, gen, final=True)
         self.prior_ = np.bincount(y, minlength=C) / y.size
         self.transition_ = bayes.transition_tensor(C, self.p_stay)
@@ -116,23 +124,17 @@ class TerrainClassifier:
             parts.append(gen.choice(ic, min(per, ic.size), replace=False))
         return np.sort(np.concatenate(parts))
 
-    def _split(self, y: np.ndarray, g: np.ndarray | None, gen: np.random.Generator):
-        n = y.size
-        if g is None:
-            perm = gen.permutation(n)
-            k = int(round(self.holdout * n))
-            te = np.sort(perm[:k])
-            tr = np.sort(perm[k:])
-            return tr, te
-        te_mask = np.zeros(n, dtype=bool)
+    def _folds(self, y: np.ndarray, g: np.ndarray | None, gen: np.random.Generator) -> np.ndarray:
+        """Fold index per sample: groups (or single samples) dealt to folds class by class."""
+        folds = np.empty(y.size, dtype=int)
         for c in np.unique(y):
-            gs = np.unique(g[y == c])
-            if gs.size < 2:
-                continue  # a class with a single group cannot be held out by group
-            k = max(1, int(round(self.holdout * gs.size)))
-            chosen = gen.choice(gs, k, replace=False)
-            te_mask |= (y == c) & np.isin(g, chosen)
-        return np.flatnonzero(~te_mask), np.flatnonzero(te_mask)
+            ic = np.flatnonzero(y == c)
+            keys = np.arange(ic.size) if g is None else g[ic]
+            uniq = np.unique(keys)
+            order = gen.permutation(uniq.size)
+            fold_of = {u: int(i % self.cv_folds) for i, u in zip(range(uniq.size), uniq[order])}
+            folds[ic] = [fold_of[k] for k in keys]
+        return folds
 
     def _prep(self, features: np.ndarray) -> np.ndarray:
         F = np.atleast_2d(np.asarray(features, dtype=float))
@@ -177,9 +179,9 @@ class GPTerrainClassifier(TerrainClassifier):
     """
 
     def __init__(self, n_max: int = 1500, n_hyper: int = 200, maxiter: int = 25,
-                 holdout: float = 0.25, p_stay: float = 0.9, proba_method: str = "auto",
+                 cv_folds: int = 3, p_stay: float = 0.9, proba_method: str = "auto",
                  rng: RNGLike = 0) -> None:
-        super().__init__(n_max=n_max, holdout=holdout, p_stay=p_stay, rng=rng)
+        super().__init__(n_max=n_max, cv_folds=cv_folds, p_stay=p_stay, rng=rng)
         self.maxiter = int(maxiter)
         self.n_hyper = int(n_hyper)
         self.proba_method = proba_method
@@ -213,9 +215,9 @@ class GPTerrainClassifier(TerrainClassifier):
 class KNNTerrainClassifier(TerrainClassifier):
     """k-nearest neighbours (k = 8, seed 001 Sec. 5.2): class probabilities are vote shares."""
 
-    def __init__(self, k: int = 8, n_max: int = 1500, holdout: float = 0.25, p_stay: float = 0.9,
+    def __init__(self, k: int = 8, n_max: int = 1500, cv_folds: int = 3, p_stay: float = 0.9,
                  rng: RNGLike = 0) -> None:
-        super().__init__(n_max=n_max, holdout=holdout, p_stay=p_stay, rng=rng)
+        super().__init__(n_max=n_max, cv_folds=cv_folds, p_stay=p_stay, rng=rng)
         self.k = int(k)
 
     def _fit_model(self, X, y, gen, final):

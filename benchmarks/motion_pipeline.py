@@ -1,0 +1,109 @@
+"""Benchmark: the streaming dynamic approach of seed 001 on the paper-sized problem.
+
+Trains (not timed) three terrain velocity models of 1500 cases each (two GPs per terrain), the
+multi-class GP terrain classifier on the simulated training windows, then replays the 190-position
+test drive (about a minute: 100 Hz IMU, 3 Hz commands) through
+:class:`terragp.motion.pipeline.DynamicPredictor` and times it:
+
+* real-time factor = drive duration / wall time of the whole replay (classification, Bayes
+  filter, GP prediction, UKF);
+* per-command-step latency (GP prediction + UKF) and per-classification latency (FFT, GPC, Bayes
+  filter): median and 95th percentile.
+
+Run: ``python benchmarks/motion_pipeline.py [--quick] [--repeats 3]``. Prints a table and a JSON
+line. The paper found the GP approach's run time "a serious issue"; the target here is at least
+100x real time on a 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="300 cases per model instead of 1500")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    from terragp.evaluation.motion_experiment import _train_windows
+    from terragp.motion.features import DEFAULT_TAU_MPS
+    from terragp.motion.pipeline import DynamicPredictor, initial_pose_state
+    from terragp.motion.terrain_classifier import GPTerrainClassifier
+    from terragp.motion.velocity import drive_dataset, fit_terrain_models
+    from terragp.sim.drives import simulate_test_drive, simulate_training_drives
+
+    n = 300 if args.quick else 1500
+    t0 = time.perf_counter()
+    train = simulate_training_drives(n, rng=args.seed)
+    test = simulate_test_drive(190, rng=args.seed + 1)
+    ds = {k: drive_dataset(v) for k, v in train.items()}
+    models = fit_terrain_models({k: (d.X, d.Y) for k, d in ds.items()}, n_max=n, rng=args.seed)
+    F, L, G = _train_windows(train, DEFAULT_TAU_MPS)
+    clf = GPTerrainClassifier(n_max=n, rng=args.seed).fit(F, L, groups=G)
+    t_train = time.perf_counter() - t0
+    tds = drive_dataset(test)
+    t_imu = np.asarray(test.imu.stamp_ns)
+    az = test.imu.linear_acceleration[:, 2]
+    cut = np.searchsorted(t_imu, tds.stamp_ns, side="right")
+    duration_s = (t_imu[-1] - t_imu[0]) * 1e-9
+
+    walls, step_lat, cls_lat = [], [], []
+    for _ in range(args.repeats):
+        p = DynamicPredictor(clf, models, start=initial_pose_state(*tds.pose_xyt[0]))
+        # time classifications separately by wrapping the classifier call
+        orig = p._classify
+
+        def timed(stamp, orig=orig):
+            a = time.perf_counter()
+            n0 = len(p.classifications)
+            orig(stamp)
+            if len(p.classifications) > n0:
+                cls_lat.append(time.perf_counter() - a)
+
+        p._classify = timed
+        lo = 0
+        w0 = time.perf_counter()
+        for k in range(tds.stamp_ns.size - 1):
+            p.add_imu(t_imu[lo : cut[k]], az[lo : cut[k]])
+            lo = cut[k]
+            a = time.perf_counter()
+            p.add_command(int(tds.stamp_ns[k]), tds.left[k], tds.right[k])
+            if k > 0:
+                step_lat.append(time.perf_counter() - a)
+        p.add_imu(t_imu[lo:], az[lo:])
+        walls.append(time.perf_counter() - w0)
+
+    wall = float(np.median(walls))
+    res = {
+        "cases_per_model": n,
+        "classifier_windows": int(clf.model_.X_train_.shape[0]) if hasattr(clf.model_, "X_train_") else None,
+        "drive_s": round(duration_s, 2),
+        "command_steps": int(tds.stamp_ns.size),
+        "classifications_per_run": len(cls_lat) // max(args.repeats, 1),
+        "replay_wall_s": round(wall, 4),
+        "real_time_factor": round(duration_s / wall, 1),
+        "step_latency_ms_median": round(1e3 * float(np.median(step_lat)), 3),
+        "step_latency_ms_p95": round(1e3 * float(np.percentile(step_lat, 95)), 3),
+        "classification_latency_ms_median": round(1e3 * float(np.median(cls_lat)), 3) if cls_lat else None,
+        "classification_latency_ms_p95": round(1e3 * float(np.percentile(cls_lat, 95)), 3) if cls_lat else None,
+        "training_s": round(t_train, 1),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}",
+    }
+    w = max(len(k) for k in res)
+    for k, v in res.items():
+        print(f"{k:<{w}}  {v}")
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
