@@ -102,7 +102,7 @@ def _flavour_of(path: Path) -> str:
 
         meta = yaml.safe_load((path / "metadata.yaml").read_text(encoding="utf-8"))
         return str(meta["rosbag2_bagfile_information"]["storage_identifier"])
-    except Exception:  # only a label for reports: never fail on it
+    except Exception:  # noqa: BLE001 - only a label for reports: never fail on it
         return "ros2"
 
 
@@ -135,7 +135,7 @@ def open_bag(bag: str | Path) -> Iterator[Any]:
     finally:
         try:
             reader.close()
-        except Exception:  # closing a damaged bag must not mask the first error
+        except Exception:  # noqa: BLE001, S110 - closing a damaged bag must not mask the first error
             pass
 
 
@@ -422,7 +422,7 @@ def _merge_meta(recorded: dict[str, Any], info: dict[str, Any]) -> dict[str, Any
 
 def _check_clouds_have_odometry(clouds: list[PointCloudFrame], odom: PoseSeries, bag: Path,
                                 cfg: Config) -> tuple[list[PointCloudFrame], int]:
-    tol_ns = int(round(cfg.timing.odometry_tolerance_s * 1e9))
+    tol_ns = round(cfg.timing.odometry_tolerance_s * 1e9)
     st = odom.stamp_ns
     kept, dropped = [], 0
     for i, c in enumerate(clouds):

@@ -495,10 +495,10 @@ def write_map_bag(path: str | Path, traversability: np.ndarray, *,
                  dim(label="row_index", size=nx, stride=nx)], data_offset=0),
         data=grid_to_gridmap_layer(g)) for _, g in layers]
     centre = np.array([ox + 0.5 * nx * cell_size_m, oy + 0.5 * ny * cell_size_m, 0.0])
-    info_kw = dict(resolution=float(cell_size_m), length_x=float(nx * cell_size_m),
-                   length_y=float(ny * cell_size_m), pose=pose_msg(ts, centre, identity))
-    body = dict(layers=[n for n, _ in layers], basic_layers=["traversability"], data=arrays,
-                outer_start_index=0, inner_start_index=0)
+    info_kw = {"resolution": float(cell_size_m), "length_x": float(nx * cell_size_m),
+               "length_y": float(ny * cell_size_m), "pose": pose_msg(ts, centre, identity)}
+    body = {"layers": [n for n, _ in layers], "basic_layers": ["traversability"], "data": arrays,
+            "outer_start_index": 0, "inner_start_index": 0}
     if flavour == "ros1":
         gm = t["grid_map_msgs/msg/GridMap"](
             info=t["grid_map_msgs/msg/GridMapInfo"](header=header_msg(ts, stamp_ns, frame_id),
