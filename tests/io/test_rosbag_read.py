@@ -316,3 +316,13 @@ def test_reading_without_rosbags_fails_clearly(demo_bag, monkeypatch, capsys):
         read_demonstration_log(demo_bag, CFG)
     assert main(["bag", "inspect", str(demo_bag)]) == 2
     assert 'pip install "terragp[ros]"' in capsys.readouterr().err
+
+
+def test_inspect_quick_uses_the_index(demo_bag):
+    full, quick = inspect_bag(demo_bag), inspect_bag(demo_bag, quick=True)
+    assert [(t.topic, t.count) for t in quick.topics] == [(t.topic, t.count) for t in full.topics]
+    assert (quick.start_ns, quick.end_ns) == (full.start_ns, full.end_ns)
+    by_topic = {t.topic: t for t in quick.topics}
+    assert by_topic["/odom"].rate_hz == pytest.approx(20.0)  # odometry spans the whole bag
+    assert by_topic["/odom"].first_ns is None
+    assert [r.status for r in quick.roles] == [r.status for r in full.roles]

@@ -25,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     insp.add_argument("bag", metavar="BAG", help="a ROS 1 .bag file or a ROS 2 bag folder")
     add_bag_config_arguments(insp)
     insp.add_argument("--json", action="store_true", help="print the report as JSON")
+    insp.add_argument("--quick", action="store_true",
+                      help="read the bag's index only (fast on large bags; approximate rates)")
     insp.set_defaults(func=cmd_inspect)
     bag.set_defaults(func=lambda args: (bag.print_help(), 2)[1])
 
@@ -33,7 +35,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     """Print :func:`terragp.io.inspect_bag`'s report; 0 on success."""
     from terragp.io import inspect_bag
 
-    report = inspect_bag(args.bag, config_from_args(args))
+    report = inspect_bag(args.bag, config_from_args(args), quick=args.quick)
     if args.json:
         print(json.dumps(asdict(report), indent=2, default=str))
     else:

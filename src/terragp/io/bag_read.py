@@ -873,10 +873,13 @@ _ROLES: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
 )
 
 
-def inspect_bag(bag: str | Path, config: Config | None = None) -> BagReport:
+def inspect_bag(bag: str | Path, config: Config | None = None, quick: bool = False) -> BagReport:
     """Summarise a bag: topics, types, counts, rates, time span, and terragp's use of each.
 
-    Rates come from receive times over each topic's span. For each role (clouds, odometry,
+    Rates come from receive times over each topic's span, which needs one pass over the bag.
+    ``quick`` reads the bag's index only (instant on large bags): counts from the index, rates
+    as count over the whole bag's duration (approximate for topics that start late or pause),
+    per-topic first and last stamps unknown. For each role (clouds, odometry,
     joy, imu, cmd, ground_truth) the report gives the topic terragp would read with ``config``
     (default :class:`~terragp.config.Config`) and, when that topic is absent or of the wrong
     type, the topics of a fitting type to put in the config instead.
@@ -891,16 +894,25 @@ def inspect_bag(bag: str | Path, config: Config | None = None) -> BagReport:
     first: dict[tuple[str, str], int] = {}
     last: dict[tuple[str, str], int] = {}
     counts: dict[tuple[str, str], int] = defaultdict(int)
+    bag_span: tuple[int, int] | None = None
     with open_bag(path) as reader:
         keys = {(c.topic, c.msgtype) for c in reader.connections}
-        try:
-            for conn, t_ns, _raw in reader.messages():
-                k = (conn.topic, conn.msgtype)
-                counts[k] += 1
-                first.setdefault(k, int(t_ns))
-                last[k] = int(t_ns)
-        except Exception as err:  # damaged data
-            raise LogReadError(f"{path}: cannot read messages: {err}; {_REINDEX_HINT}") from err
+        if quick:
+            for c in reader.connections:
+                counts[(c.topic, c.msgtype)] += int(c.msgcount)
+            if sum(counts.values()):
+                # rosbags: end_time is one past the last message
+                bag_span = (int(reader.start_time), int(reader.end_time) - 1)
+        else:
+            try:
+                for conn, t_ns, _raw in reader.messages():
+                    k = (conn.topic, conn.msgtype)
+                    counts[k] += 1
+                    first.setdefault(k, int(t_ns))
+                    last[k] = int(t_ns)
+            except Exception as err:  # damaged data
+                raise LogReadError(
+                    f"{path}: cannot read messages: {err}; {_REINDEX_HINT}") from err
     topics = []
     for k in sorted(keys):
         n = counts.get(k, 0)
@@ -908,10 +920,15 @@ def inspect_bag(bag: str | Path, config: Config | None = None) -> BagReport:
         rate = None
         if n >= 2 and f is not None and l_ is not None and l_ > f:
             rate = (n - 1) / ((l_ - f) / 1e9)
+        elif quick and n >= 2 and bag_span is not None and bag_span[1] > bag_span[0]:
+            rate = (n - 1) / ((bag_span[1] - bag_span[0]) / 1e9)
         topics.append(TopicSummary(topic=k[0], msgtype=k[1], count=n, first_ns=f, last_ns=l_,
                                    rate_hz=rate))
-    start = min(first.values()) if first else None
-    end = max(last.values()) if last else None
+    if bag_span is not None:
+        start, end = bag_span
+    else:
+        start = min(first.values()) if first else None
+        end = max(last.values()) if last else None
     roles = []
     for role, key, accepted, purpose in _ROLES:
         configured = getattr(cfg.topics, role)
