@@ -164,6 +164,10 @@ def test_pointcloud2_errors():
         pointcloud2_to_xyz(short)
     with pytest.raises(LogReadError, match="does not fit in point_step"):
         pointcloud2_to_xyz(_cloud_msg(rec, fields + [("w", 22, 7)], step))
+    msg = _cloud_msg(rec, fields, step)
+    msg.fields[1].count = 2  # z with two values per point
+    with pytest.raises(LogReadError, match="field 'z' has count 2; x, y, z must be single"):
+        pointcloud2_to_xyz(msg)
 
 
 # ------------------------------------------------------------------------------- extrinsic

@@ -267,6 +267,10 @@ def pointcloud2_to_xyz(msg: Any, drop_nonfinite: bool = True) -> np.ndarray:
             f"(fields: {', '.join(names) or 'none'}); "
             f"terragp needs x, y, z coordinates"
         )
+    for c in ("x", "y", "z"):
+        if arr.dtype[c].shape != ():
+            raise LogReadError(f"PointCloud2 field {c!r} has count {arr.dtype[c].shape[0]}; "
+                               f"x, y, z must be single values (count 1)")
     xyz = np.stack([arr[c].astype(np.float64) for c in ("x", "y", "z")], axis=1)
     if drop_nonfinite:
         xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
