@@ -63,6 +63,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = str(err) if not isinstance(err, KeyError) else f"missing key {err}"
         print(f"terragp: error: {msg}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `terragp bag inspect BAG | head`
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the final flush
+        except OSError:
+            pass
+        return 0
+    except OSError as err:  # permissions, full disk, ...: say which file and why
+        if os.environ.get("TERRAGP_DEBUG"):
+            raise
+        where = f" ({err.filename})" if getattr(err, "filename", None) else ""
+        print(f"terragp: error: {err.strerror or err}{where}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("terragp: interrupted", file=sys.stderr)
         return 130
