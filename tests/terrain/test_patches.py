@@ -1,0 +1,182 @@
+"""Cell-height patches, the labelled patch set and its bad inputs (seed 000, Sec. III-A)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from terragp.errors import InputError, OutputExistsError
+from terragp.logs import DemonstrationLog, PointCloudFrame, PoseSeries
+from terragp.sim import ArenaConfig, DemonstrationConfig, make_arena, simulate_demonstration
+from terragp.terrain import (
+    LabelConfig,
+    PatchConfig,
+    PatchSet,
+    build_patch_set,
+    extract_patches,
+    load_demonstration,
+    save_demonstration,
+)
+
+
+def _grid_cloud(fn, lo=-3.0, hi=3.0, step=0.04):
+    g = np.arange(lo, hi, step)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    return np.stack([X.ravel(), Y.ravel(), fn(X.ravel(), Y.ravel())], axis=1)
+
+
+def _reference_patch(points, x, y, z, yaw, n=5, cell=0.25, min_pts=3):
+    """Slow loop oracle: median of each cell."""
+    out = np.full(n * n, np.nan)
+    c, s = np.cos(yaw), np.sin(yaw)
+    half = 0.5 * n * cell
+    for i in range(n):
+        for j in range(n):
+            vals = []
+            for px, py, pz in points:
+                u = c * (px - x) + s * (py - y)
+                v = -s * (px - x) + c * (py - y)
+                if -half + i * cell <= u < -half + (i + 1) * cell and \
+                        -half + j * cell <= v < -half + (j + 1) * cell:
+                    vals.append(pz)
+            if len(vals) >= min_pts:
+                out[i * n + j] = np.median(vals) - z
+    return out
+
+
+def test_medians_match_a_slow_loop():
+    rng = np.random.default_rng(0)
+    P = np.column_stack([rng.uniform(-1, 1, 1500), rng.uniform(-1, 1, 1500),
+                         rng.normal(0, 0.1, 1500)])
+    cfg = PatchConfig(height_reference="pose")
+    h, c = extract_patches(P, np.array([[0.1, -0.05, 0.02]]), np.array([0.4]), cfg)
+    ref = _reference_patch(P, 0.1, -0.05, 0.02, 0.4)
+    np.testing.assert_allclose(h[0], ref, atol=1e-12)
+    assert c.sum() <= 1500
+
+
+def test_plane_heights_and_heading_alignment():
+    P = _grid_cloud(lambda x, y: 0.2 * x)
+    cfg = PatchConfig(height_reference="pose")
+    h0, _ = extract_patches(P, np.array([[0.0, 0.0, 0.0]]), np.array([0.0]), cfg)
+    G = h0[0].reshape(5, 5)
+    np.testing.assert_allclose(G[:, 2], 0.2 * np.array([-0.5, -0.25, 0, 0.25, 0.5]), atol=0.01)
+    # turned by 90 degrees the slope runs across the patch (rows are along the heading)
+    h90, _ = extract_patches(P, np.array([[0.0, 0.0, 0.0]]), np.array([np.pi / 2]), cfg)
+    np.testing.assert_allclose(h90[0].reshape(5, 5), -G.T, atol=0.01)
+
+
+def test_support_reference_puts_flat_ground_at_the_origin():
+    P = _grid_cloud(lambda x, y: np.full_like(x, 1.7))
+    h, _ = extract_patches(P, np.array([[0.0, 0.0, 5.0]]), np.array([0.3]), PatchConfig())
+    np.testing.assert_allclose(h, 0.0, atol=1e-12)
+
+
+def test_empty_and_nan_clouds_raise():
+    with pytest.raises(InputError, match="no finite points"):
+        extract_patches(np.zeros((0, 3)), np.zeros((1, 3)), np.zeros(1))
+    with pytest.raises(InputError, match="no finite points"):
+        extract_patches(np.full((10, 3), np.nan), np.zeros((1, 3)), np.zeros(1))
+    with pytest.raises(InputError, match=r"shape \(N, 3\)"):
+        extract_patches(np.zeros((10, 2)), np.zeros((1, 3)), np.zeros(1))
+
+
+def test_pose_outside_the_cloud_and_too_few_points():
+    P = _grid_cloud(lambda x, y: 0 * x, -1.0, 1.0, 0.05)
+    h, c = extract_patches(P, np.array([[20.0, 0.0, 0.0]]), np.array([0.0]))
+    assert np.all(np.isnan(h)) and c.sum() == 0
+    sparse = _grid_cloud(lambda x, y: 0 * x, -0.6, 0.6, 0.3)  # about 1 point per cell
+    h2, c2 = extract_patches(sparse, np.zeros((1, 3)), np.zeros(1), PatchConfig(min_points_per_cell=3))
+    assert np.all(np.isnan(h2[c2 < 3]))
+
+
+def test_patch_config_checks():
+    with pytest.raises(InputError, match="height_reference"):
+        PatchConfig(height_reference="robot")
+    with pytest.raises(InputError, match="min_points_per_cell"):
+        PatchConfig(min_points_per_cell=0)
+
+
+# --- the whole chain on a tiny simulated demonstration ------------------------------------------
+
+@pytest.fixture(scope="module")
+def tiny_log() -> DemonstrationLog:
+    arena = make_arena(ArenaConfig(size_m=14.0, resolution_m=0.05, n_hills=3,
+                                   hill_slope_deg=(25.0, 40.0)), rng=7)
+    return simulate_demonstration(arena=arena, config=DemonstrationConfig(path_length_m=14.0,
+                                                                          n_presses=2), rng=7)
+
+
+def test_patch_set_of_a_demonstration(tiny_log):
+    ps = build_patch_set(tiny_log, show_progress=False)
+    c = ps.counts
+    assert c["kept"] == len(ps) > 100
+    assert c["candidate_poses"] == (c["kept"] + c["dropped_below_density"]
+                                    + c["dropped_outside_clouds"] + c["dropped_no_cloud_before_pose"])
+    assert c["dropped_no_cloud_before_pose"] >= 0
+    assert ps.heights.shape == (len(ps), 25) and np.all(np.isfinite(ps.heights))
+    assert ps.gestalt.shape == (len(ps), 3)
+    assert ps.meta["frames_per_s"] > 0
+    if tiny_log.button_stamps_ns.size:
+        assert ps.untraversable.sum() > 0
+        # poses added ahead of a press carry the press's stamp and label
+        assert np.all(ps.source[ps.untraversable] == 1)
+    # driven patches match the simulator's ground truth almost always
+    assert np.mean(ps.gt_untraversable[~ps.untraversable] == 0) > 0.95
+
+
+def test_patch_set_file_roundtrip(tiny_log, tmp_path):
+    ps = build_patch_set(tiny_log, show_progress=False)
+    f = ps.save(tmp_path / "ps.npz")
+    back = PatchSet.load(f)
+    np.testing.assert_array_equal(back.heights, ps.heights)
+    assert back.counts == ps.counts
+    with pytest.raises(OutputExistsError, match="--force"):
+        ps.save(f)
+
+
+def test_log_file_roundtrip(tiny_log, tmp_path):
+    f = save_demonstration(tiny_log, tmp_path / "log.npz")
+    back = load_demonstration(f)
+    assert len(back.clouds) == len(tiny_log.clouds)
+    np.testing.assert_allclose(back.clouds[3].points, tiny_log.clouds[3].points, atol=1e-5)
+    np.testing.assert_array_equal(back.button_stamps_ns, tiny_log.button_stamps_ns)
+    assert back.meta["arena"]["seed"] == 7
+
+
+def _straight_log(clouds_fn, presses, n=60):
+    """A robot driving along +x on flat ground, one cloud per step."""
+    t = 1_000_000_000 + np.arange(n, dtype=np.int64) * 100_000_000
+    pos = np.column_stack([0.1 * np.arange(n), np.zeros(n), np.zeros(n)])
+    q = Rotation.identity(n).as_quat()
+    clouds = [PointCloudFrame(int(ti), clouds_fn(p), "base_link") for ti, p in zip(t, pos)]
+    return DemonstrationLog(clouds, PoseSeries(t, pos, q), None, np.asarray(presses, np.int64),
+                            np.eye(4))
+
+
+def _ground_ahead(p):
+    g = _grid_cloud(lambda x, y: 0 * x, -2.0, 4.0, 0.05)
+    return g[(g[:, 0] > 0.5) & (np.abs(g[:, 1]) < 1.5)]  # in base_link: ground 0.5-4 m ahead
+
+
+def test_all_empty_clouds_raise():
+    log = _straight_log(lambda p: np.full((5, 3), np.nan), [])
+    with pytest.raises(InputError, match="empty or all NaN"):
+        build_patch_set(log, show_progress=False)
+
+
+def test_press_at_log_start_and_without_poses_ahead_are_counted():
+    log = _straight_log(_ground_ahead, [100_000_000, 1_000_000_000, 3_000_000_000])
+    ps = build_patch_set(log, show_progress=False)
+    skipped = ps.meta["skipped_presses"]
+    assert [s["index"] for s in skipped] == [0]
+    assert "log start" in skipped[0]["reason"]
+    # the press at the very first pose has its poses ahead but no cloud before them... except
+    # the first frame itself; whatever it yields is counted per press
+    assert len(ps.meta["kept_per_press"]) == 3
+    assert ps.meta["kept_per_press"][2] > 0
+    log0 = _straight_log(_ground_ahead, [3_000_000_000])
+    ps0 = build_patch_set(log0, label_config=LabelConfig(ahead_count=0), show_progress=False)
+    assert "no poses ahead" in ps0.meta["skipped_presses"][0]["reason"]
+    assert ps0.untraversable.sum() == 0
