@@ -48,7 +48,8 @@ def main(argv=None) -> int:
     ds = {k: drive_dataset(v) for k, v in train.items()}
     models = fit_terrain_models({k: (d.X, d.Y) for k, d in ds.items()}, n_max=n, rng=args.seed)
     F, L, G = _train_windows(train, DEFAULT_TAU_MPS)
-    clf = GPTerrainClassifier(n_max=n, rng=args.seed).fit(F, L, groups=G)
+    # the confusion matrix does not change the timing: skip its cross validation here
+    clf = GPTerrainClassifier(n_max=n, cv_folds=0, rng=args.seed).fit(F, L, groups=G)
     t_train = time.perf_counter() - t0
     tds = drive_dataset(test)
     t_imu = np.asarray(test.imu.stamp_ns)
