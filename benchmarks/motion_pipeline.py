@@ -32,8 +32,18 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="300 cases per model instead of 1500")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--blas-threads", type=int, default=1,
+                    help="BLAS threads (1: a robot runs the pipeline on one core; 0: library default)")
     args = ap.parse_args(argv)
+    if args.blas_threads > 0:
+        from threadpoolctl import threadpool_limits
 
+        with threadpool_limits(args.blas_threads):
+            return _run(args)
+    return _run(args)
+
+
+def _run(args) -> int:
     from terragp.evaluation.motion_experiment import _train_windows
     from terragp.motion.features import DEFAULT_TAU_MPS
     from terragp.motion.pipeline import DynamicPredictor, initial_pose_state
@@ -97,6 +107,7 @@ def main(argv=None) -> int:
         "classification_latency_ms_median": round(1e3 * float(np.median(cls_lat)), 3) if cls_lat else None,
         "classification_latency_ms_p95": round(1e3 * float(np.percentile(cls_lat, 95)), 3) if cls_lat else None,
         "training_s": round(t_train, 1),
+        "blas_threads": args.blas_threads or "default",
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}",
     }
     w = max(len(k) for k in res)

@@ -27,7 +27,7 @@ def test_reproduce_calls_the_library(tmp_path, monkeypatch, capsys):
     rc = main(["motion", "reproduce", "--quick", "--seed", "7", "--out", str(tmp_path), "--force"])
     assert rc == 0
     assert calls == {"out": str(tmp_path), "quick": True, "seed": 7, "force": True}
-    assert '"mse_v": 0.1' in capsys.readouterr().out
+    assert 'dynamic_gp: {"mse_v": 0.1}' in capsys.readouterr().out
 
 
 def test_real_data_commands_fail_cleanly(tmp_path, capsys):

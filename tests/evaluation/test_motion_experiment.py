@@ -37,3 +37,17 @@ def test_real_data_folders_missing(tmp_path):
         evaluate_borealtc(tmp_path / "none", tmp_path / "o1")
     with pytest.raises(LogReadError, match="does not exist"):
         evaluate_drive(tmp_path / "none", tmp_path / "o2")
+
+
+DATA = __import__("pathlib").Path(__file__).resolve().parents[2].parent / "shared" / "data"
+
+
+@pytest.mark.skipif(not (DATA / "borealtc").is_dir(), reason=f"BorealTC not present at {DATA}")
+def test_borealtc_small_run_grouped(tmp_path):
+    m = evaluate_borealtc(DATA / "borealtc", tmp_path / "b", n_train=100, seed=0)
+    assert set(m) == {"balanced_accuracy", "confusion"}
+    assert set(m["balanced_accuracy"]) == {"gpc", "gpc_bayes", "svm", "knn", "knn_bayes", "logreg"}
+    assert m["confusion"]["labels"] == ["ASPHALT", "FLOORING", "ICE", "SANDY_LOAM", "SNOW"]
+    # five classes: chance is 0.2; even 100 training windows do clearly better
+    assert m["balanced_accuracy"]["gpc"] > 0.3
+    assert (tmp_path / "b" / "report.md").read_text().count("run") > 3

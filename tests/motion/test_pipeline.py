@@ -77,3 +77,37 @@ def test_knn_vote_shares(tiny_world):
     knn = KNNTerrainClassifier(k=8, rng=0).fit(tiny_world["F"], tiny_world["L"])
     P = knn.predict_proba(tiny_world["F"][:5])
     np.testing.assert_allclose((P * 8) % 1, 0, atol=1e-12)
+
+
+class _LinearModel:
+    """A known velocity model: v = 0.9 (l + r) / 2, omega = 0.5 (r - l) / 0.8, fixed variance."""
+
+    name = "linear"
+
+    def __init__(self, var=(0.01, 0.001)):
+        self.var = np.array(var)
+
+    def predict(self, X, return_var=False, check_range=True):
+        m = np.column_stack([0.45 * (X[:, 1] + X[:, 3]), 0.625 * (X[:, 3] - X[:, 1])])
+        return (m, np.tile(self.var, (X.shape[0], 1))) if return_var else m
+
+
+def test_velocity_step_mean_and_noise_mapping():
+    from terragp.filters.ukf import GaussianState
+    from terragp.motion.pipeline import velocity_step
+
+    st = GaussianState(np.array([1.0, 2.0, 0.3, 0.0, 0.0]), np.eye(5) * 1e-14)
+    cmd = np.array([0.0, 1.0, 0.0, 1.4])
+    a, m, v, _ = velocity_step(st, _LinearModel(), cmd, 0.5, use_ukf=True)
+    b, *_ = velocity_step(st, _LinearModel(), cmd, 0.5, use_ukf=False)
+    np.testing.assert_allclose(a.mean, b.mean, atol=1e-9)
+    np.testing.assert_allclose(m, [1.08, 0.25])
+    # exact unicycle step with the midpoint heading
+    th = 0.3 + 0.25 * 0.5
+    np.testing.assert_allclose(b.mean[:2], [1.0 + 1.08 * 0.5 * np.cos(0.3 + 0.0625),
+                                            2.0 + 1.08 * 0.5 * np.sin(0.3 + 0.0625)])
+    assert b.mean[2] == pytest.approx(th)
+    # the GP variance is the variance of the new velocities, and moves the heading by dt^2 var
+    assert a.cov[3, 3] == pytest.approx(0.01, rel=1e-6)
+    assert a.cov[4, 4] == pytest.approx(0.001, rel=1e-6)
+    assert a.cov[2, 2] == pytest.approx(0.25 * 0.001, rel=1e-6)

@@ -19,7 +19,9 @@ __all__ = ["register"]
 
 
 def _print_summary(metrics: dict, out: str) -> None:
-    print(json.dumps(metrics, indent=2))
+    # one line per top-level key: readable without scrolling through confusion matrices
+    for k, v in metrics.items():
+        print(f"{k}: {json.dumps(v)}")
     print(f"report: {out}/report.md", file=sys.stderr)
 
 

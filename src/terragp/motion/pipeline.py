@@ -9,7 +9,9 @@ variance, which the UKF carries into the pose ``(x, y, theta)``.
 
 The UKF state is ``[x, y, theta, v_prev, omega_prev]``: the previous velocities are GP inputs
 (eq. 10), so the velocity uncertainty feeds back into the next prediction, and the pose inherits
-the uncertainty of both (seed 001, Fig. 3).
+the uncertainty of both (seed 001, Fig. 3). Each step evaluates the GP mean at the state's sigma
+points and the GP variance at the mean; that variance is the process noise of ``(v, omega)``,
+mapped into the pose through the period's kinematics (GP-UKF, Ko et al. 2007).
 """
 
 from __future__ import annotations
@@ -47,27 +49,47 @@ def initial_pose_state(x: float = 0.0, y: float = 0.0, theta: float = 0.0,
     return ukf.GaussianState(np.array([x, y, theta, 0.0, 0.0]), P)
 
 
-def _transition(model, cmd: np.ndarray, dt: float):
-    """Vectorised motion model for sigma points ``X`` (S, 5) and noise points ``W`` (S, 2)."""
+def _propagate(X: np.ndarray, vw: np.ndarray, dt: float) -> np.ndarray:
+    """Pose kinematics of one command period for states ``X`` (S, 5) and velocities ``vw`` (S, 2):
+    ``theta' = theta + omega dt``, ``p' = p + v dt [cos, sin](theta + omega dt / 2)``."""
+    th = X[:, 2]
+    dth = vw[:, 1] * dt
+    mid = th + 0.5 * dth
+    out = np.empty_like(X)
+    out[:, 0] = X[:, 0] + vw[:, 0] * dt * np.cos(mid)
+    out[:, 1] = X[:, 1] + vw[:, 0] * dt * np.sin(mid)
+    out[:, 2] = th + dth
+    out[:, 3] = vw[:, 0]
+    out[:, 4] = vw[:, 1]
+    return out
 
-    def f(X: np.ndarray, W: np.ndarray) -> np.ndarray:
-        inp = np.empty((X.shape[0], 6))
-        inp[:, :4] = cmd  # [l_{t-1}, l_t, r_{t-1}, r_t]
-        inp[:, 4] = X[:, 3]  # v_{t-1}
-        inp[:, 5] = X[:, 4]  # omega_{t-1}
-        vw = model.predict(inp, check_range=False) + W  # seed 001, eq. (10) with GP noise
-        th = X[:, 2]
-        dth = vw[:, 1] * dt
-        mid = th + 0.5 * dth
-        out = np.empty_like(X)
-        out[:, 0] = X[:, 0] + vw[:, 0] * dt * np.cos(mid)
-        out[:, 1] = X[:, 1] + vw[:, 0] * dt * np.sin(mid)
-        out[:, 2] = th + dth
-        out[:, 3] = vw[:, 0]
-        out[:, 4] = vw[:, 1]
-        return out
 
-    return f
+def _inputs(X: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+    inp = np.empty((X.shape[0], 6))
+    inp[:, :4] = cmd  # [l_{t-1}, l_t, r_{t-1}, r_t]
+    inp[:, 4] = X[:, 3]  # v_{t-1}
+    inp[:, 5] = X[:, 4]  # omega_{t-1}
+    return inp  # seed 001, eq. (10)
+
+
+def _noise_jacobian(x: np.ndarray, vw: np.ndarray, dt: float) -> np.ndarray:
+    """d(next state) / d(velocity noise) at the mean: how a GP error in (v, omega) moves the pose."""
+    mid = x[2] + 0.5 * vw[1] * dt
+    c, s = np.cos(mid), np.sin(mid)
+    return np.array([
+        [dt * c, -vw[0] * dt * s * 0.5 * dt],
+        [dt * s, vw[0] * dt * c * 0.5 * dt],
+        [0.0, dt],
+        [1.0, 0.0],
+        [0.0, 1.0],
+    ])
+
+
+def _means_and_var(model, inp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    if hasattr(model, "predict_first_var"):
+        return model.predict_first_var(inp)
+    mean, var = model.predict(inp, return_var=True, check_range=False)
+    return mean, var[0]
 
 
 def velocity_step(state: ukf.GaussianState, model, cmd: np.ndarray, dt: float, use_ukf: bool = True
@@ -97,18 +119,28 @@ def velocity_step(state: ukf.GaussianState, model, cmd: np.ndarray, dt: float, u
         Whether the commands lie outside the model's training range.
     """
     x = state.mean
-    inp = np.array([[cmd[0], cmd[1], cmd[2], cmd[3], x[3], x[4]]])
-    oor = bool(model.range_.check(inp, model.name, warn=False)) if hasattr(model, "range_") else False
-    mean, var = model.predict(inp, return_var=True, check_range=False)
-    mean, var = mean[0], var[0]
-    f = _transition(model, np.asarray(cmd, dtype=float), float(dt))
+    cmd = np.asarray(cmd, dtype=float)
+    oor = False
+    if hasattr(model, "range_"):
+        oor = bool(model.range_.check(_inputs(x[None, :], cmd), model.name, warn=False))
     if use_ukf:
-        # GP-UKF (Ko et al. 2007): the GP variance at the mean is the process noise, augmented
-        new = ukf.predict(state, f, noise_cov=np.diag(np.maximum(var, 1e-12)), angles=_ANGLES)
+        # sigma points of the state; the GP mean at each (one kernel evaluation per output) and
+        # its variance at the mean, the first sigma point (GP-UKF, Ko et al. 2007)
+        X, wm, wc = ukf.sigma_points(state.mean, state.cov)
+        vw, var = _means_and_var(model, _inputs(X, cmd))
+        Y = _propagate(X, vw, float(dt))
+        mu, P, _ = ukf.unscented_transform(X, wm, wc, lambda _X: Y, _ANGLES)
+        # the GP's predictive variance enters (v, omega) additively and the pose through dt
+        J = _noise_jacobian(x, vw[0], float(dt))
+        P = P + (J * np.maximum(var, 1e-12)) @ J.T
+        mu[2] = ukf.wrap_angle(mu[2])
+        new = ukf.GaussianState(mu, 0.5 * (P + P.T))
     else:
-        m = f(x[None, :], np.zeros((1, 2)))[0]
+        vw, var = _means_and_var(model, _inputs(x[None, :], cmd))
+        m = _propagate(x[None, :], vw, float(dt))[0]
         m[2] = ukf.wrap_angle(m[2])
         new = ukf.GaussianState(m, np.zeros_like(state.cov))
+    mean = vw[0]
     return new, mean, var, oor
 
 

@@ -86,6 +86,7 @@ class TerrainClassifier:
         if small:
             raise InputError(f"terrain(s) {small} have fewer than 5 training windows; record more")
         gen = as_generator(self.rng)
+        self.__dict__.pop("kernel_fitted_", None)  # a refit learns its hyperparameters anew
         y = np.searchsorted(self.classes_, lab)
         idx = self._subsample(y, gen)
         F, y = F[idx], y[idx]

@@ -286,6 +286,18 @@ class GPVelocityModel:
             return mean, var + self.noise_var_
         return mean
 
+    def predict_first_var(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Means (M, 2) at every row and the predictive variance (2,) of the first row only: the
+        streaming step needs the GP means at all sigma points and the variance at the mean."""
+        Xs = self.x_scaler_(np.asarray(X, dtype=float))
+        mean = np.empty((X.shape[0], 2))
+        var = np.empty(2)
+        for k, c in enumerate(self._cache):
+            mu, vk = c.predict(Xs, True, n_var=1)
+            mean[:, k] = mu * self.y_scaler_.scale[k] + self.y_scaler_.mean[k]
+            var[k] = vk[0] * self.y_scaler_.scale[k] ** 2
+        return mean, var + self.noise_var_
+
     def predict_core(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The same prediction through the core's ``GPRegressor.predict`` (slower; a check)."""
         X, _ = _check_xy(X)
@@ -317,16 +329,19 @@ class _PredictionCache:
         self.L = np.asfortranarray(o.post.L, dtype=float)
         self.shift, self.scale = float(o.y_shift), float(o.y_scale)
 
-    def predict(self, Xs: np.ndarray, want_var: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    def predict(self, Xs: np.ndarray, want_var: bool, n_var: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Mean at every row of ``Xs``; variance at the first ``n_var`` rows (all by default)."""
         from scipy.linalg.blas import dtrsv
 
         Ks = self.kernel(self.X, Xs)  # [N, M]
         mu = self.mean_fn(Xs) + Ks.T @ self.alpha  # RW Alg. 2.1, line 4
         var = None
         if want_var:
-            kss = self.kernel.diag(Xs)
-            var = np.empty(Xs.shape[0])
-            for j in range(Xs.shape[0]):
+            m = Xs.shape[0] if n_var is None else int(n_var)
+            kss = self.kernel.diag(Xs[:m])
+            var = np.empty(m)
+            for j in range(m):
                 v = dtrsv(self.L, Ks[:, j], lower=1)  # line 5
                 var[j] = max(kss[j] - v @ v, 0.0)  # line 6
             var = var * self.scale**2
