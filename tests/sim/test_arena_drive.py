@@ -8,7 +8,13 @@ from scipy.spatial.transform import Rotation
 
 from terragp.errors import InputError
 from terragp.logs import DemonstrationLog
-from terragp.sim import ArenaConfig, DemonstrationConfig, arena_from_log, make_arena, simulate_demonstration
+from terragp.sim import (
+    ArenaConfig,
+    DemonstrationConfig,
+    arena_from_log,
+    make_arena,
+    simulate_demonstration,
+)
 from terragp.terrain.gravity import imu_roll_pitch, yaw_from_quaternion
 
 TINY = ArenaConfig(size_m=14.0, resolution_m=0.05, n_hills=3, hill_slope_deg=(25.0, 40.0))

@@ -10,7 +10,12 @@ from scipy.spatial.transform import Rotation
 
 from terragp.errors import InputError
 from terragp.logs import PoseSeries
-from terragp.terrain import LabelConfig, gestalt_features, label_demonstration, roll_pitch_from_accel
+from terragp.terrain import (
+    LabelConfig,
+    gestalt_features,
+    label_demonstration,
+    roll_pitch_from_accel,
+)
 from terragp.terrain.gestalt import cell_centres
 
 

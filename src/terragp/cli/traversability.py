@@ -106,7 +106,7 @@ def register(subparsers) -> None:
     t.add_argument("--patches", required=True)
     t.add_argument("--out", required=True, help="model file to write (.npz, no pickle)")
     t.add_argument("--method", default="gpc_height", choices=list(METHODS))
-    t.add_argument("--max-train", type=int, default=2500,
+    t.add_argument("--max-train", type=int, default=2000,
                    help="stratified subsample size for the fit (GPC cost grows as n^3)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--force", action="store_true")

@@ -12,17 +12,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.metrics import average_precision_score, precision_recall_curve, roc_auc_score, roc_curve
+from sklearn.metrics import (
+    average_precision_score,
+    precision_recall_curve,
+    roc_auc_score,
+    roc_curve,
+)
 
 from terragp.errors import InputError
 
 __all__ = [
-    "normalized_entropy",
-    "misclassification_vs_rejection",
     "RejectionCurve",
     "classification_summary",
-    "roc_points",
+    "misclassification_vs_rejection",
+    "normalized_entropy",
     "pr_points",
+    "roc_points",
 ]
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["traversability_figures", "traversability_map_figure", "LABELS"]
+__all__ = ["LABELS", "traversability_figures", "traversability_map_figure"]
 
 LABELS = {"gpc_height": "GP Height", "svm_height": "SVM Height", "gpc_gestalt": "GP GESTALT",
           "svm_gestalt": "SVM GESTALT", "heuristic_gestalt": "Heuristic GESTALT"}

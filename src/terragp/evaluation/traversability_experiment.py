@@ -34,7 +34,6 @@ from terragp._rng import as_generator
 from terragp.errors import InputError, ModelFileError
 from terragp.evaluation.classification import (
     classification_summary,
-    misclassification_vs_rejection,
     normalized_entropy,
 )
 from terragp.terrain.classifiers import (
@@ -48,14 +47,14 @@ from terragp.terrain.patches import PatchSet
 
 __all__ = [
     "ExperimentConfig",
+    "build_patches",
     "cross_validate",
+    "draw_map",
+    "evaluate_model",
+    "load_model",
     "reproduce_traversability",
     "simulate_log",
-    "build_patches",
     "train_model",
-    "evaluate_model",
-    "draw_map",
-    "load_model",
 ]
 
 PAPER = {  # what seed 000 reports, for the comparison in the report
@@ -94,15 +93,15 @@ class ExperimentConfig:
 
     n_folds: int = 10
     methods: tuple[str, ...] = METHODS
-    max_train: int | None = 2500
-    n_select: int = 500
+    max_train: int | None = 2000
+    n_select: int = 400
     gpc_grid: dict = field(default_factory=lambda: {
-        "theta1": [0.5, 2.0], "theta2": [0.1, 1.0], "theta3": [1.0, 10.0], "theta4": [0.5, 5.0]})
+        "theta1": [0.5, 2.0], "theta2": [0.03, 0.3], "theta3": [3.0, 30.0], "theta4": [0.3, 3.0]})
     svm_grid: dict = field(default_factory=lambda: {
         "C": [1.0, 10.0, 100.0], "gamma_factor": [0.3, 1.0, 3.0]})
     heuristic_quantiles: tuple[float, ...] = (0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.99)
-    lml_folds: int = 2
-    lml_maxiter: int = 30
+    lml_folds: int = 1
+    lml_maxiter: int = 20
     lml_theta4_floor: float = 0.25
     map_spacing_m: float = 0.5
 
@@ -431,7 +430,7 @@ def load_model(path: str | Path) -> tuple[TraversabilityClassifier, dict]:
 
 
 def train_model(patches_path: str | Path, out_path: str | Path, method: str = "gpc_height",
-                params: dict | None = None, max_train: int | None = 2500, seed: int = 0,
+                params: dict | None = None, max_train: int | None = 2000, seed: int = 0,
                 force: bool = False) -> dict:
     """Train one method on a patch set and write the model (``.npz``, no pickle).
 
@@ -674,7 +673,7 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, seed: int
 
     out = prepare_output_dir(out_dir, force)
     if config is None:
-        config = (ExperimentConfig(max_train=None, n_select=300, lml_folds=1, lml_maxiter=20,
+        config = (ExperimentConfig(max_train=600, n_select=250, lml_folds=1, lml_maxiter=15,
                                    map_spacing_m=0.5)
                   if quick else ExperimentConfig())
     timings: dict[str, float] = {}

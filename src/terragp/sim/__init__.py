@@ -1,16 +1,16 @@
 """Simulated worlds, sensors and drivers that produce the same data as a robot."""
 
+from terragp.sim._stereo import StereoCamera
 from terragp.sim.arena import Arena, ArenaConfig, RobotModel, make_arena
 from terragp.sim.arena_drive import DemonstrationConfig, arena_from_log, simulate_demonstration
-from terragp.sim._stereo import StereoCamera
 
 __all__ = [
     "Arena",
     "ArenaConfig",
+    "DemonstrationConfig",
     "RobotModel",
     "StereoCamera",
-    "DemonstrationConfig",
+    "arena_from_log",
     "make_arena",
     "simulate_demonstration",
-    "arena_from_log",
 ]

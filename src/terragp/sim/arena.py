@@ -31,13 +31,13 @@ from terragp._rng import RNGLike, as_generator
 from terragp.errors import InputError
 
 __all__ = [
-    "ArenaConfig",
-    "RobotModel",
     "Arena",
-    "make_arena",
-    "golombek_rapp_cumulative_area",
-    "sample_rock_diameters",
+    "ArenaConfig",
     "PoseAssessment",
+    "RobotModel",
+    "golombek_rapp_cumulative_area",
+    "make_arena",
+    "sample_rock_diameters",
 ]
 
 

@@ -30,7 +30,7 @@ from terragp.logs import DemonstrationLog, ImuSeries, PointCloudFrame, PoseSerie
 from terragp.sim._stereo import StereoCamera, camera_extrinsic, cast_cloud
 from terragp.sim.arena import Arena, ArenaConfig, RobotModel, make_arena
 
-__all__ = ["DemonstrationConfig", "simulate_demonstration", "arena_from_log"]
+__all__ = ["DemonstrationConfig", "arena_from_log", "simulate_demonstration"]
 
 GRAVITY = 9.81
 T0_NS = 1_000_000_000
@@ -140,9 +140,8 @@ class _Operator:
         hills = self.arena.hills
         steep_slope = np.degrees(np.arctan(hills[:, 2] * np.exp(-0.5) / hills[:, 3]))
         steep = hills[steep_slope > r.max_tilt_deg + 2.0, :2]
-        pts = np.concatenate([big, steep], axis=0) if big.size or steep.size else np.zeros((0, 2))
-        ok = self.arena.inside(pts[:, 0], pts[:, 1], self.margin + 1.5) if pts.size else []
-        return pts[ok] if pts.size else pts
+        pts = np.concatenate([big.reshape(-1, 2), steep.reshape(-1, 2)], axis=0)
+        return pts[self.arena.inside(pts[:, 0], pts[:, 1], self.margin + 1.5)]
 
     def _new_waypoint(self, pos: np.ndarray) -> None:
         hills = self.arena.hills
@@ -199,8 +198,7 @@ class _Operator:
                 self.mode, self.mode_time = "drive", 0.0
                 self._new_waypoint(pos)
             return 0.0, self.turn_sign * cfg.max_yaw_rate_rps, False
-        if self.mode == "approach":
-            assert self.target is not None
+        if self.mode == "approach" and self.target is not None:
             bearing = float(np.arctan2(self.target[1] - y, self.target[0] - x))
             ahead = np.array([0.15, 0.3, cfg.stop_ahead_m])
             a = self.arena.assess(x + ahead * np.cos(yaw), y + ahead * np.sin(yaw),

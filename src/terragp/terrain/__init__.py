@@ -4,8 +4,8 @@ patches, GESTALT statistics, labels, traversability maps."""
 from terragp.terrain.gestalt import GESTALT_NAMES, gestalt_features
 from terragp.terrain.gravity import aligned_transforms, imu_roll_pitch, roll_pitch_from_accel
 from terragp.terrain.labels import LabelConfig, LabelledPoses, label_demonstration
-from terragp.terrain.maps import TraversabilityMap, traversability_map
 from terragp.terrain.logfile import load_demonstration, save_demonstration
+from terragp.terrain.maps import TraversabilityMap, traversability_map
 from terragp.terrain.patches import (
     PatchConfig,
     PatchSet,

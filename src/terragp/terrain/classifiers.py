@@ -34,11 +34,11 @@ from terragp.errors import InputError
 __all__ = [
     "METHODS",
     "REPRESENTATION",
-    "OriginScaler",
     "HeuristicGestalt",
-    "make_estimator",
+    "OriginScaler",
     "TraversabilityClassifier",
     "check_method",
+    "make_estimator",
 ]
 
 METHODS = ("gpc_height", "gpc_gestalt", "svm_height", "svm_gestalt", "heuristic_gestalt")

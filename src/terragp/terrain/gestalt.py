@@ -19,7 +19,7 @@ import numpy as np
 
 from terragp.errors import InputError
 
-__all__ = ["GESTALT_NAMES", "gestalt_features", "cell_centres"]
+__all__ = ["GESTALT_NAMES", "cell_centres", "gestalt_features"]
 
 GESTALT_NAMES = ("slope_deg", "roughness_m", "step_m")
 

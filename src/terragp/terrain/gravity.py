@@ -15,10 +15,10 @@ from terragp.errors import InputError
 from terragp.logs import ImuSeries, PoseSeries
 
 __all__ = [
-    "roll_pitch_from_accel",
+    "aligned_transforms",
     "imu_roll_pitch",
     "interpolate_poses",
-    "aligned_transforms",
+    "roll_pitch_from_accel",
     "yaw_from_quaternion",
 ]
 

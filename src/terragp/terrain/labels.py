@@ -18,7 +18,7 @@ from terragp.errors import InputError
 from terragp.logs import PoseSeries
 from terragp.terrain.gravity import interpolate_poses
 
-__all__ = ["LabelConfig", "LabelledPoses", "label_demonstration", "DRIVEN", "BUTTON"]
+__all__ = ["BUTTON", "DRIVEN", "LabelConfig", "LabelledPoses", "label_demonstration"]
 
 DRIVEN = 0
 BUTTON = 1
@@ -47,7 +47,7 @@ class LabelConfig:
     ahead_start_m: float = 0.45
     ahead_spacing_m: float = 0.03
     ahead_count: int = 47
-    max_press_gap_s: float = 1.0
+    max_press_gap_s: float = 0.5
 
     def __post_init__(self) -> None:
         if self.pose_spacing_m <= 0 or self.ahead_spacing_m <= 0:

@@ -15,7 +15,7 @@ from terragp._outdir import check_output_file
 from terragp.errors import LogReadError
 from terragp.logs import DemonstrationLog, ImuSeries, PointCloudFrame, PoseSeries
 
-__all__ = ["save_demonstration", "load_demonstration", "FORMAT"]
+__all__ = ["FORMAT", "load_demonstration", "save_demonstration"]
 
 FORMAT = "terragp.demonstration/1"
 

@@ -37,8 +37,8 @@ from terragp.terrain.labels import BUTTON, LabelConfig, LabelledPoses, label_dem
 __all__ = [
     "PatchConfig",
     "PatchSet",
-    "extract_patches",
     "build_patch_set",
+    "extract_patches",
     "global_points",
 ]
 
