@@ -73,7 +73,7 @@ def _run(args) -> int:
         # time classifications separately by wrapping the classifier call
         orig = p._classify
 
-        def timed(stamp, orig=orig):
+        def timed(stamp, orig=orig, p=p):
             a = time.perf_counter()
             n0 = len(p.classifications)
             orig(stamp)

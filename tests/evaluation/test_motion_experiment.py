@@ -51,3 +51,13 @@ def test_borealtc_small_run_grouped(tmp_path):
     # five classes: chance is 0.2; even 100 training windows do clearly better
     assert m["balanced_accuracy"]["gpc"] > 0.3
     assert (tmp_path / "b" / "report.md").read_text().count("run") > 3
+
+
+@pytest.mark.skipif(not (DATA / "drive").is_dir(), reason=f"DRIVE data not present at {DATA}")
+def test_drive_quick_open_loop(tmp_path):
+    m = evaluate_drive(DATA / "drive", tmp_path / "d", quick=True, seed=0)
+    assert set(m) == {"terrain_aware", "averaged", "asphalt", "grass", "kinematic"}
+    for v in m.values():
+        assert set(v) == MODEL_KEYS
+    report = (tmp_path / "d" / "report.md").read_text()
+    assert "Steady-state check" in report and "same command" in report

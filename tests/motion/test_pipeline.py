@@ -98,7 +98,7 @@ def test_velocity_step_mean_and_noise_mapping():
 
     st = GaussianState(np.array([1.0, 2.0, 0.3, 0.0, 0.0]), np.eye(5) * 1e-14)
     cmd = np.array([0.0, 1.0, 0.0, 1.4])
-    a, m, v, _ = velocity_step(st, _LinearModel(), cmd, 0.5, use_ukf=True)
+    a, m, _, _ = velocity_step(st, _LinearModel(), cmd, 0.5, use_ukf=True)
     b, *_ = velocity_step(st, _LinearModel(), cmd, 0.5, use_ukf=False)
     np.testing.assert_allclose(a.mean, b.mean, atol=1e-9)
     np.testing.assert_allclose(m, [1.08, 0.25])

@@ -32,7 +32,7 @@ from terragp.motion.velocity import (
     fit_terrain_models,
 )
 
-__all__ = ["reproduce_motion", "evaluate_borealtc", "evaluate_drive", "SIM_TERRAINS"]
+__all__ = ["SIM_TERRAINS", "evaluate_borealtc", "evaluate_drive", "reproduce_motion"]
 
 SIM_TERRAINS = ("field", "grass", "asphalt")
 
@@ -487,8 +487,8 @@ def evaluate_borealtc(data_dir: str | Path, out_dir: str | Path, force: bool = F
         f"- split by run (never by window), seed {seed}: {n_runs_test} test runs "
         f"({te.size} windows), {len(runs) - n_runs_test} training runs ({tr.size} windows, "
         f"subsampled to {sub.size}, stratified)",
-        f"- Bayes filter: 2-step, eqs. (12)-(13), over each test run's windows in time order, with "
-        f"the confusion of a run-grouped 3-fold cross validation inside the training set",
+        "- Bayes filter: 2-step, eqs. (12)-(13), over each test run's windows in time order, with "
+        "the confusion of a run-grouped 3-fold cross validation inside the training set",
         f"- GP classifier kernel: `{gpc.kernel_fitted_}`",
         f"- total run time {total:.1f} s",
         "",
@@ -670,7 +670,9 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
         "- only the commanded segments of each run are used (calibration protocol, or standing "
         "with a zero command): outside them an operator moved the robot with joystick commands "
         f"that are not logged; {len(tests)} held-out segments, "
-        f"{sum(d.X.shape[0] for v in train.values() for d in v)} training cases before subsampling",
+        "training cases per terrain: "
+        + ", ".join(f"{t} {sum(d.X.shape[0] for d in v)}" for t, v in train.items())
+        + " (a model is only as good as the commands its terrain's drives covered)",
         f"- GP models: at most {n_max} training cases each; averaged: {n_max // 2} per terrain",
         "- `terrain_aware`: the model of the run's terrain (known label: DRIVE has no 100 Hz IMU, "
         "so the vibration classifier is not part of this evaluation); `kinematic`: the commands "

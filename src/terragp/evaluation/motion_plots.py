@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
-    "plot_trajectory_ellipses",
-    "plot_trajectories",
-    "plot_velocities",
     "plot_classification",
     "plot_confusions",
+    "plot_trajectories",
+    "plot_trajectory_ellipses",
+    "plot_velocities",
 ]
 
 _COLORS = {"field": "tab:red", "grass": "tab:green", "asphalt": "tab:gray"}

@@ -19,14 +19,14 @@ import numpy as np
 from terragp.errors import InputError
 
 __all__ = [
-    "mse",
-    "smse",
-    "msde",
-    "segment_end_errors",
     "accuracy_per_class",
     "applied_model_accuracy",
     "balanced_accuracy",
     "confusion_matrix",
+    "msde",
+    "mse",
+    "segment_end_errors",
+    "smse",
 ]
 
 

@@ -9,11 +9,11 @@ from terragp.filters.bayes import BeliefState, transition_tensor
 from terragp.filters.ukf import GaussianState, SigmaPointParams, wrap_angle
 
 __all__ = [
-    "ukf",
-    "bayes",
+    "BeliefState",
     "GaussianState",
     "SigmaPointParams",
-    "wrap_angle",
-    "BeliefState",
+    "bayes",
     "transition_tensor",
+    "ukf",
+    "wrap_angle",
 ]

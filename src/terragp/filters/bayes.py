@@ -24,14 +24,14 @@ from terragp.errors import InputError
 
 __all__ = [
     "BeliefState",
-    "initial_state",
-    "transition_tensor",
     "estimate_transition_tensor",
+    "filter_sequence",
+    "initial_state",
     "observation_likelihood",
     "predict",
-    "update",
     "step",
-    "filter_sequence",
+    "transition_tensor",
+    "update",
 ]
 
 

@@ -25,11 +25,11 @@ from terragp.errors import InputError, NotPositiveDefiniteError
 __all__ = [
     "GaussianState",
     "SigmaPointParams",
-    "wrap_angle",
+    "predict",
     "sigma_points",
     "unscented_transform",
-    "predict",
     "update",
+    "wrap_angle",
 ]
 
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from terragp.errors import LogReadError
 
-__all__ = ["read_header", "read_numeric_columns", "read_columns"]
+__all__ = ["read_columns", "read_header", "read_numeric_columns"]
 
 
 def _open(path: Path):

@@ -25,10 +25,10 @@ __all__ = [
     "PRO_COLUMNS",
     "BorealRun",
     "BorealWindows",
+    "borealtc_windows",
     "list_borealtc_runs",
     "load_borealtc_imu",
     "load_borealtc_pro",
-    "borealtc_windows",
 ]
 
 IMU_COLUMNS = ["time", "wx", "wy", "wz", "ax", "ay", "az"]
@@ -109,8 +109,11 @@ def borealtc_windows(root: str | Path, window: int = WINDOW, tau_mps: float = 0.
     Windows whose mean wheel speed ``|velL + velR| / 2`` is below ``tau_mps`` are dropped; a run
     without its ``pro_XX.csv`` keeps all windows (with a warning).
     """
+    from terragp._progress import progress
+
     F, L, G, S = [], [], [], []
-    for run in list_borealtc_runs(root, classes):
+    runs = list_borealtc_runs(root, classes)
+    for run in progress(runs, "BorealTC runs", total=len(runs)):
         imu = load_borealtc_imu(run.imu_path)
         sp_t = sp = None
         if run.pro_path is not None:

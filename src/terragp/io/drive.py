@@ -24,11 +24,11 @@ __all__ = [
     "RUN_COLUMNS",
     "STEADY_STATE_COLUMNS",
     "WARTHOG_TRACK_WIDTH_M",
+    "commanded_segments",
+    "crop_drive",
     "list_drive_runs",
     "load_drive_run",
     "load_drive_steady_state",
-    "crop_drive",
-    "commanded_segments",
 ]
 
 RUN_COLUMNS = [

@@ -18,14 +18,14 @@ from terragp.errors import InputError
 from terragp.logs import ImuSeries
 
 __all__ = [
-    "WINDOW",
-    "N_FEATURES",
     "DEFAULT_TAU_MPS",
+    "N_FEATURES",
+    "WINDOW",
     "GapWarning",
-    "fft_features",
     "VibrationWindows",
-    "vibration_windows",
     "check_stamps",
+    "fft_features",
+    "vibration_windows",
 ]
 
 WINDOW = 128

@@ -29,13 +29,13 @@ from terragp.motion.velocity import OutOfRangeWarning, VelocityDataset
 
 __all__ = [
     "STATE_NAMES",
-    "initial_pose_state",
-    "velocity_step",
-    "Trajectory",
-    "predict_fixed",
     "DynamicPredictor",
     "DynamicResult",
+    "Trajectory",
+    "initial_pose_state",
+    "predict_fixed",
     "run_dynamic",
+    "velocity_step",
 ]
 
 STATE_NAMES = ("x", "y", "theta", "v", "omega")

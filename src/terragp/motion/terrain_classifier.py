@@ -18,9 +18,9 @@ from terragp.filters import bayes
 from terragp.motion._optim import bounded_lbfgs
 
 __all__ = [
-    "TerrainClassifier",
     "GPTerrainClassifier",
     "KNNTerrainClassifier",
+    "TerrainClassifier",
     "confusion_counts",
 ]
 
@@ -99,8 +99,10 @@ class TerrainClassifier:
         self.confusion_ = None
         if self.cv_folds >= 2:
             folds = self._folds(y, g, gen)
+            from terragp._progress import progress
+
             M = np.zeros((C, C))
-            for f in range(self.cv_folds):
+            for f in progress(range(self.cv_folds), "confusion cross-validation"):
                 te = np.flatnonzero(folds == f)
                 tr = np.flatnonzero(folds != f)
                 if te.size == 0 or np.unique(y[tr]).size < 2:

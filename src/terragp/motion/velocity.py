@@ -24,17 +24,17 @@ from terragp.logs import DriveLog, PoseSeries
 from terragp.motion._optim import bounded_lbfgs
 
 __all__ = [
+    "GPVelocityModel",
+    "KinematicVelocityModel",
     "OutOfRangeWarning",
+    "SVRVelocityModel",
     "VelocityDataset",
-    "yaw_from_quaternion",
-    "interval_velocities",
-    "drive_dataset",
     "build_inputs",
     "concat_datasets",
-    "GPVelocityModel",
-    "SVRVelocityModel",
-    "KinematicVelocityModel",
+    "drive_dataset",
     "fit_terrain_models",
+    "interval_velocities",
+    "yaw_from_quaternion",
 ]
 
 
@@ -439,9 +439,11 @@ def fit_terrain_models(
             f"terrain(s) {empty} have no (or fewer than 10) training cases; record a training "
             "drive on each terrain or drop it from the terrain list"
         )
+    from terragp._progress import progress
+
     gen = as_generator(rng)
     out = {}
-    for name, (X, Y) in datasets.items():
+    for name, (X, Y) in progress(list(datasets.items()), f"fit {kind} velocity models"):
         seed = int(gen.integers(2**31))
         if kind == "gp":
             out[name] = GPVelocityModel(name, n_max=n_max, n_hyper=n_hyper, rng=seed).fit(X, Y)

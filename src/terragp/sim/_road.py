@@ -26,10 +26,10 @@ from terragp._rng import RNGLike, as_generator
 
 __all__ = [
     "ISO8608_CLASS_GD0",
-    "RoadProfile",
     "QuarterCar",
-    "make_road_profile",
+    "RoadProfile",
     "body_acceleration",
+    "make_road_profile",
 ]
 
 #: ISO 8608 class mean values of the displacement PSD at n0 = 0.1 cycles/m, in m^3.

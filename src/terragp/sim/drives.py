@@ -35,16 +35,16 @@ from terragp.logs import CommandSeries, DriveLog, ImuSeries, PoseSeries
 from terragp.sim._road import QuarterCar, body_acceleration, make_road_profile
 
 __all__ = [
+    "DEFAULT_TERRAINS",
     "TerrainDynamics",
     "VehicleParams",
-    "DEFAULT_TERRAINS",
-    "random_commands",
-    "simulate_drive",
-    "simulate_training_drives",
-    "simulate_test_drive",
-    "save_drive_npz",
     "load_drive_npz",
+    "random_commands",
+    "save_drive_npz",
+    "simulate_drive",
+    "simulate_test_drive",
     "simulate_to_file",
+    "simulate_training_drives",
 ]
 
 GRAVITY_MPS2 = 9.81
