@@ -99,3 +99,28 @@ def test_quick_reproduction_end_to_end(tmp_path):
     assert "differs from the paper" in report
     with pytest.raises(OutputExistsError, match="--force"):
         reproduce_traversability(out, quick=True, seed=1, config=FAST)
+
+
+def test_lml_guard_holds_the_length_scale_and_reports_it():
+    from terragp.evaluation.traversability_experiment import _select_lml
+
+    ps = _synthetic()
+    sel = np.arange(0, 300, 2)
+    cfg = ExperimentConfig(lml_maxiter=5, lml_theta4_floor=100.0)  # a floor far up
+    out = _select_lml("gpc_height", ps.heights, ps.y, sel, cfg, seed=0, guard=True)
+    assert out["theta4_floor"] == pytest.approx(100.0 * out["median_sq_dist"])
+    assert out["theta4"] >= out["theta4_floor"] * 0.999
+    assert out["guard_active"] == (out["theta4"] <= 1.02 * out["theta4_floor"])
+    free = _select_lml("gpc_height", ps.heights, ps.y, sel, cfg, seed=0, guard=False)
+    assert not free["guard_active"] and free["theta4_floor"] == 1e-6
+
+
+def test_protocol_is_deterministic_for_a_seed():
+    ps = _synthetic(seed=2)
+    cfg = ExperimentConfig(max_train=150, n_select=100, methods=("svm_gestalt", "heuristic_gestalt"),
+                           svm_grid={"C": [1.0, 10.0], "gamma_factor": [1.0]},
+                           heuristic_quantiles=(0.9, 0.97), lml_folds=0)
+    a = cross_validate(ps, cfg, seed=4, show_progress=False)
+    b = cross_validate(ps, cfg, seed=4, show_progress=False)
+    for m in cfg.methods:
+        np.testing.assert_array_equal(a["per_method"][m]["p"], b["per_method"][m]["p"])

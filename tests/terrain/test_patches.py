@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from terragp.errors import InputError, OutputExistsError
@@ -180,3 +182,21 @@ def test_press_at_log_start_and_without_poses_ahead_are_counted():
     ps0 = build_patch_set(log0, label_config=LabelConfig(ahead_count=0), show_progress=False)
     assert "no poses ahead" in ps0.meta["skipped_presses"][0]["reason"]
     assert ps0.untraversable.sum() == 0
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.floats(-50, 50), st.floats(-50, 50), st.floats(-5, 5), st.floats(-np.pi, np.pi))
+def test_patches_are_invariant_to_a_rigid_motion_of_cloud_and_pose(dx, dy, dz, th):
+    rng = np.random.default_rng(3)
+    P = np.column_stack([rng.uniform(-1, 1, 2000), rng.uniform(-1, 1, 2000),
+                         rng.normal(0, 0.05, 2000)])
+    pose = np.array([[0.05, -0.1, 0.0]])
+    h0, c0 = extract_patches(P, pose, np.array([0.2]))
+    c, s = np.cos(th), np.sin(th)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    t = np.array([dx, dy, dz])
+    h1, c1 = extract_patches(P @ R.T + t, pose @ R.T + t, np.array([0.2 + th]))
+    ok = np.abs(c0 - c1).sum() == 0  # a point on a cell border may switch cells by rounding
+    if ok:
+        np.testing.assert_allclose(h1, h0, atol=1e-9)
+    assert np.abs(c0 - c1).sum() <= 4
