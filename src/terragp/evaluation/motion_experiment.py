@@ -18,7 +18,7 @@ import numpy as np
 from terragp._outdir import prepare_output_dir
 from terragp._progress import progress, stage
 from terragp._rng import as_generator
-from terragp.errors import InputError
+from terragp.errors import InputError, LogReadError
 from terragp.evaluation import regression as R
 from terragp.logs import DriveLog
 from terragp.motion.features import DEFAULT_TAU_MPS, vibration_windows
@@ -416,8 +416,9 @@ def evaluate_borealtc(data_dir: str | Path, out_dir: str | Path, force: bool = F
     from sklearn.preprocessing import StandardScaler
     from sklearn.svm import SVC
 
-    from terragp.io.borealtc import borealtc_windows
+    from terragp.io.borealtc import borealtc_windows, list_borealtc_runs
 
+    list_borealtc_runs(data_dir)  # a missing or empty folder fails before any output is made
     out = prepare_output_dir(out_dir, force=force)
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
@@ -557,13 +558,16 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
         load_drive_steady_state,
     )
 
+    paths = list_drive_runs(data_dir)
+    ss_path = Path(data_dir) / "steady_state_all_terrain.csv.gz"
+    if not ss_path.is_file():
+        raise LogReadError(f"{ss_path} is missing: the DRIVE folder needs the steady-state table")
     out = prepare_output_dir(out_dir, force=force)
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
     if quick:
         n_max = min(n_max, 300)
     with stage("load DRIVE runs", timings):
-        paths = list_drive_runs(data_dir)
         logs = {p.name.split(".")[0]: load_drive_run(p) for p in paths}
     terr_of = {k: str(v.meta["terrain"]) for k, v in logs.items()}
     grass = sorted(k for k, t in terr_of.items() if t == "grass")
@@ -643,7 +647,7 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
         per_run[m] = [_velocity_metrics(d, tr) for d, tr in pairs]
     (out / "metrics.json").write_text(json.dumps(_json_ready(metrics), indent=2) + "\n")
     with stage("steady-state table", timings):
-        ss = load_drive_steady_state(Path(data_dir) / "steady_state_all_terrain.csv.gz")
+        ss = load_drive_steady_state(ss_path)
         ss_lines = _steady_state_summary(ss)
     total = time.perf_counter() - t_start
     from terragp.evaluation import motion_plots as Pl
