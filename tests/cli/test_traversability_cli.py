@@ -31,7 +31,7 @@ def test_stages_on_a_log(log_file, tmp_path, capsys, monkeypatch):
     for method in ("heuristic_gestalt", "gpc_gestalt"):
         model = tmp_path / f"{method}.npz"
         assert main(["traversability", "train", "--patches", str(ps), "--out", str(model),
-                     "--method", method, "--max-train", "300"]) == 0
+                     "--method", method, "--max-train", "300", "--n-select", "100"]) == 0
         capsys.readouterr()
         assert main(["traversability", "evaluate", "--model", str(model), "--patches",
                      str(ps)]) == 0
@@ -57,7 +57,7 @@ def test_gpc_model_file_gives_the_same_predictions(log_file, tmp_path, capsys, m
     main(["traversability", "patches", "--log", str(log_file), "--out", str(ps)])
     model = tmp_path / "g.npz"
     main(["traversability", "train", "--patches", str(ps), "--out", str(model), "--method",
-          "gpc_height", "--max-train", "200"])
+          "gpc_height", "--max-train", "200", "--n-select", "80"])
     capsys.readouterr()
     clf, meta = load_model(model)
     X = PatchSet.load(ps).heights[:50]

@@ -105,7 +105,7 @@ def test_lml_guard_holds_the_length_scale_and_reports_it():
     from terragp.evaluation.traversability_experiment import _select_lml
 
     ps = _synthetic()
-    sel = np.arange(0, 300, 2)
+    sel = np.arange(0, 300, 3)
     cfg = ExperimentConfig(lml_maxiter=5, lml_theta4_floor=100.0)  # a floor far up
     out = _select_lml("gpc_height", ps.heights, ps.y, sel, cfg, seed=0, guard=True)
     assert out["theta4_floor"] == pytest.approx(100.0 * out["median_sq_dist"])

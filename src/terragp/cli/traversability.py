@@ -52,7 +52,7 @@ def _train(args: argparse.Namespace) -> int:
     from terragp.evaluation.traversability_experiment import train_model
 
     _print(train_model(args.patches, args.out, method=args.method, max_train=args.max_train,
-                       seed=args.seed, force=args.force))
+                       seed=args.seed, force=args.force, n_select=args.n_select))
     return 0
 
 
@@ -108,6 +108,8 @@ def register(subparsers) -> None:
     t.add_argument("--method", default="gpc_height", choices=list(METHODS))
     t.add_argument("--max-train", type=int, default=2000,
                    help="stratified subsample size for the fit (GPC cost grows as n^3)")
+    t.add_argument("--n-select", type=int, default=400,
+                   help="patches per fit when scoring a grid point of the hyperparameter search")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--force", action="store_true")
     t.set_defaults(func=_train)

@@ -431,11 +431,12 @@ def load_model(path: str | Path) -> tuple[TraversabilityClassifier, dict]:
 
 def train_model(patches_path: str | Path, out_path: str | Path, method: str = "gpc_height",
                 params: dict | None = None, max_train: int | None = 2000, seed: int = 0,
-                force: bool = False) -> dict:
+                force: bool = False, n_select: int = 400) -> dict:
     """Train one method on a patch set and write the model (``.npz``, no pickle).
 
     Without ``params`` the hyperparameters are chosen by the grid search on validation ROC AUC
-    (one stratified 90/10 split of the patch set).
+    (one stratified 90/10 split of the patch set), each grid point scored by a fit on
+    ``n_select`` patches.
     """
     check_method(method)
     check_output_file(out_path, force)
@@ -443,10 +444,12 @@ def train_model(patches_path: str | Path, out_path: str | Path, method: str = "g
     X, y = ps.features(REPRESENTATION[method]), ps.y
     rng = as_generator(seed)
     cfg = ExperimentConfig()
+    if n_select < 20:
+        raise InputError(f"n_select={n_select} is too small to score a grid point; use >= 20")
     if params is None:
         skf = StratifiedKFold(n_splits=10, shuffle=True, random_state=seed)
         tr, val = next(iter(skf.split(np.zeros(y.size), y)))
-        sel = _stratified_subsample(tr, y, cfg.n_select, rng)
+        sel = _stratified_subsample(tr, y, n_select, rng)
         params, _ = _select_grid(method, X, y, sel, val, cfg, seed)
     idx = _stratified_subsample(np.arange(y.size), y, max_train, rng)
     t0 = time.perf_counter()
