@@ -55,7 +55,7 @@ def test_borealtc_small_run_grouped(tmp_path):
 
 @pytest.mark.skipif(not (DATA / "drive").is_dir(), reason=f"DRIVE data not present at {DATA}")
 def test_drive_quick_open_loop(tmp_path):
-    m = evaluate_drive(DATA / "drive", tmp_path / "d", quick=True, seed=0)
+    m = evaluate_drive(DATA / "drive", tmp_path / "d", n_max=100, seed=0)
     assert set(m) == {"terrain_aware", "averaged", "asphalt", "grass", "kinematic"}
     for v in m.values():
         assert set(v) == MODEL_KEYS

@@ -47,6 +47,20 @@ _PAPER_TABLE1 = {
 }
 
 
+def _single_blas_thread(fn):
+    """Run an experiment with one BLAS thread (see :func:`terragp.motion._optim.limit_blas_threads`)."""
+    import functools
+
+    from terragp.motion._optim import limit_blas_threads
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with limit_blas_threads(1):
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
 def _velocity_metrics(ds: VelocityDataset, traj: Trajectory, segment: int = 10) -> dict[str, float]:
     return {
         "mse_v": R.mse(ds.Y[:, 0], traj.v),
@@ -126,6 +140,7 @@ def _json_ready(d):
     return d
 
 
+@_single_blas_thread
 def reproduce_motion(out_dir: str | Path, quick: bool = False, seed: int = 0, force: bool = False,
                      n_cases: int | None = None, n_classifier: int | None = None) -> dict:
     """Reproduce seed 001's experiment on simulated drives.
@@ -394,6 +409,7 @@ def _sim_report(out, metrics, kin_m, cls_gp, cls_svm, timings, total, quick, see
 # =============================================================================================
 # BorealTC: terrain classification on real proprioceptive data
 # =============================================================================================
+@_single_blas_thread
 def evaluate_borealtc(data_dir: str | Path, out_dir: str | Path, force: bool = False, seed: int = 0,
                       n_train: int = 1200, test_fraction: float = 0.3, tau_mps: float = 0.1,
                       quick: bool = False) -> dict:
@@ -530,6 +546,7 @@ def _filter_per_run(clf, P: np.ndarray, W, te: np.ndarray) -> np.ndarray:
 # =============================================================================================
 # DRIVE: velocity models and open-loop position prediction on real Warthog drives
 # =============================================================================================
+@_single_blas_thread
 def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = False, seed: int = 0,
                    every: int = 6, n_max: int = 1500, test_grass_runs: int = 2,
                    asphalt_train_fraction: float = 0.6, quick: bool = False) -> dict:

@@ -1,4 +1,4 @@
-"""A budgeted L-BFGS-B for the GP core's ``optimizer=`` hook (the callable form of
+"""Compute budgets for the motion models: a budgeted L-BFGS-B for the GP core's ``optimizer=`` hook (the callable form of
 :func:`terragp.gp._optimize.maximise_lml`): the hyperparameter search of the motion models is a
 means to an end, so it stops after ``maxiter`` iterations instead of polishing the last digits."""
 
@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize
 
-__all__ = ["bounded_lbfgs"]
+__all__ = ["bounded_lbfgs", "limit_blas_threads"]
 
 
 def bounded_lbfgs(maxiter: int = 40):
@@ -19,3 +19,20 @@ def bounded_lbfgs(maxiter: int = 40):
         return res.x, float(res.fun)
 
     return opt
+
+
+def limit_blas_threads(n: int | None = 1):
+    """Context manager: run BLAS/LAPACK with at most ``n`` threads (``None``: unchanged).
+
+    The motion models factorise matrices of at most a few thousand rows, where a second BLAS
+    thread gains little; on a machine whose cores are shared with other jobs a multi-threaded
+    BLAS call can instead wait for a free core on every call (measured here: a 90 x 90 ``dpotri``
+    took 0.06 ms single-threaded and up to 180 ms with two threads under load).
+    """
+    from contextlib import nullcontext
+
+    if n is None:
+        return nullcontext()
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=int(n), user_api="blas")

@@ -15,7 +15,7 @@ import numpy as np
 from terragp._rng import RNGLike, as_generator
 from terragp.errors import InputError
 from terragp.filters import bayes
-from terragp.motion._optim import bounded_lbfgs
+from terragp.motion._optim import bounded_lbfgs, limit_blas_threads
 
 __all__ = [
     "GPTerrainClassifier",
@@ -71,7 +71,11 @@ class TerrainClassifier:
     def fit(self, features: np.ndarray, labels: Sequence[str] | np.ndarray,
             groups: np.ndarray | None = None) -> TerrainClassifier:
         """Fit on vibration features (N, 64) with terrain names (N,); ``groups`` (N,) keeps
-        correlated windows (one run) together in the held-out split."""
+        correlated windows (one run) together in the cross-validation folds."""
+        with limit_blas_threads(1):
+            return self._fit(features, labels, groups)
+
+    def _fit(self, features, labels, groups) -> TerrainClassifier:
         F = np.asarray(features, dtype=float)
         lab = np.asarray(labels).astype(str)
         if F.ndim != 2 or F.shape[0] != lab.size:

@@ -21,7 +21,7 @@ import numpy as np
 from terragp._rng import RNGLike, as_generator
 from terragp.errors import InputError
 from terragp.logs import DriveLog, PoseSeries
-from terragp.motion._optim import bounded_lbfgs
+from terragp.motion._optim import bounded_lbfgs, limit_blas_threads
 
 __all__ = [
     "GPVelocityModel",
@@ -231,6 +231,10 @@ class GPVelocityModel:
         self.rng = rng
 
     def fit(self, X: np.ndarray, Y: np.ndarray) -> GPVelocityModel:
+        with limit_blas_threads(1):
+            return self._fit(X, Y)
+
+    def _fit(self, X: np.ndarray, Y: np.ndarray) -> GPVelocityModel:
         from terragp.gp import GPRegressor
         from terragp.gp.kernels import ConstantKernel, SquaredExponential
 
