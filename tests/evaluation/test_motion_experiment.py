@@ -30,6 +30,9 @@ def test_reproduce_tiny(tmp_path):
         assert fig in report
     with pytest.raises(OutputExistsError, match="--force"):
         reproduce_motion(out, quick=True, seed=1, n_cases=60, n_classifier=60)
+    # deterministic for a seed: --force rewrites the same numbers
+    again = reproduce_motion(out, quick=True, seed=1, n_cases=60, n_classifier=60, force=True)
+    assert again == m
 
 
 def test_real_data_folders_missing(tmp_path):
