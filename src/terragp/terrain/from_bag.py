@@ -1,0 +1,597 @@
+"""From a demonstration bag to a traversability model, and from a bag and a model to a map.
+
+The library layer of ``terragp traversability simulate --bag / train --bag / map --bag``: each
+command is one call of this module. Bags are read and written by :mod:`terragp.io` (ROS 1,
+ROS 2 sqlite3 and MCAP); everything between is the seed-000 pipeline itself
+(:func:`terragp.terrain.build_patch_set`, :class:`terragp.terrain.classifiers.TraversabilityClassifier`,
+:func:`terragp.terrain.traversability_map`) with the grid and labelling settings of the
+configuration (``PatchConfig(**asdict(cfg.grid))``, ``LabelConfig(**asdict(cfg.labelling))``).
+
+Model files are ``terragp-model`` files of kind ``"traversability"``
+(:func:`terragp.io.save_model`): a GPC is stored through
+:func:`terragp.gp.serialize.estimator_to_state` (arrays ``gp__*``), an SVM or the heuristic as
+its hyperparameters and training data (refitted deterministically on load). Nothing is pickled.
+
+Map outputs (``map_traversability_from_bag``), in ``out_dir``:
+
+``map.png``
+    p(untraversable) and normalized entropy, with the driven (odometry) path and the presses.
+``map.npz`` (``numpy.load(..., allow_pickle=False)``), grids indexed ``[ix, iy]``, shape
+(nx, ny), cell ``(ix, iy)`` centred at ``origin_xy_m + (ix + 0.5, iy + 0.5) * cell_size_m``
+in ``frame_id``; NaN = unknown:
+    ``p_untraversable``, ``p_traversable`` (``1 - p_untraversable``), ``entropy`` (normalized,
+    in [0, 1]), ``elevation`` (median point height, m), ``x_m`` (nx,), ``y_m`` (ny,) cell
+    centres, ``origin_xy_m`` (2,), ``cell_size_m`` (), ``path_xy`` (T, 2) odometry path,
+    ``press_xy`` (K, 2) button presses, ``info`` (JSON text: frame, heading, method, model and
+    bag provenance, coverage).
+``map`` (``map.bag`` for ROS 1)
+    :func:`terragp.io.write_map_bag`: ``nav_msgs/OccupancyGrid`` on
+    :data:`terragp.io.MAP_TOPIC`, ``grid_map_msgs/GridMap`` with layers ``traversability``
+    (p traversable), ``entropy``, ``elevation`` on :data:`terragp.io.GRIDMAP_TOPIC`, the driven
+    ``nav_msgs/Path`` on :data:`terragp.io.PATH_TOPIC`.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from terragp.config import Config
+from terragp.errors import InputError, ModelFileError, OutputExistsError
+from terragp.terrain.classifiers import (
+    METHODS,
+    REPRESENTATION,
+    OriginScaler,
+    TraversabilityClassifier,
+    check_method,
+)
+from terragp.terrain.labels import LabelConfig
+from terragp.terrain.patches import PatchConfig
+
+__all__ = [
+    "MAP_OUTPUTS",
+    "MODEL_KIND",
+    "TraversabilityModel",
+    "load_traversability_model",
+    "map_traversability_from_bag",
+    "simulate_demonstration_bag",
+    "train_traversability_from_bag",
+]
+
+MODEL_KIND = "traversability"
+#: File names written into a map folder (the bag is ``map.bag`` for the ROS 1 flavour).
+MAP_OUTPUTS = ("map.png", "map.npz", "map")
+_MODEL_SCHEMA = "terragp.traversability_from_bag/1"
+
+
+@dataclass(frozen=True)
+class TraversabilityModel:
+    """A traversability model read from a model file.
+
+    Attributes
+    ----------
+    classifier : TraversabilityClassifier
+        Fitted; ``predict_proba(X)`` gives p(untraversable) (N,).
+    patch_config : PatchConfig
+        The patch the features were built with (a map must use the same).
+    label_config : LabelConfig
+        The labelling of the training demonstration (provenance).
+    header : dict
+        The model file's header (``feature_spec``, ``training_data_sha256``, versions, ...).
+    """
+
+    classifier: TraversabilityClassifier
+    patch_config: PatchConfig
+    label_config: LabelConfig
+    header: dict = field(default_factory=dict)
+
+    @property
+    def method(self) -> str:
+        return self.classifier.method
+
+    @property
+    def representation(self) -> str:
+        return self.classifier.representation
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """p(untraversable) of features (N, D), (N,)."""
+        return self.classifier.predict_proba(X)
+
+
+# ------------------------------------------------------------------------------ helpers
+
+def _config(config: Config | None) -> Config:
+    if config is None:
+        return Config()
+    if not isinstance(config, Config):
+        raise TypeError(f"config must be a terragp.config.Config (load_config(path)), got "
+                        f"{type(config).__name__}")
+    return config
+
+
+def _patch_and_label_config(cfg: Config) -> tuple[PatchConfig, LabelConfig]:
+    return PatchConfig(**asdict(cfg.grid)), LabelConfig(**asdict(cfg.labelling))
+
+
+def _check_new_file(path: Path, force: bool) -> None:
+    if path.is_dir():
+        raise OutputExistsError(f"{path} is a folder; give a model file name such as "
+                                f"{path / 'model.npz'}")
+    if path.exists() and not force:
+        raise OutputExistsError(f"{path} already exists; pass --force (force=True) to overwrite "
+                                "it, or choose another path")
+
+
+def _select_params(method: str, X: np.ndarray, y: np.ndarray, selection: str, seed: int,
+                   n_select: int) -> tuple[dict, dict]:
+    """Hyperparameters as the pipeline chooses them: the grid search on validation ROC AUC of a
+    stratified 90/10 split (``train_model``), or for the GPCs the Laplace-LML optimisation with
+    the length-scale guard (``theta4 >= 0.25 x`` the median squared distance)."""
+    from sklearn.model_selection import StratifiedKFold
+
+    from terragp._rng import as_generator
+    from terragp.evaluation.traversability_experiment import (
+        ExperimentConfig,
+        _select_grid,
+        _select_lml,
+        _stratified_subsample,
+    )
+
+    cfg = ExperimentConfig()
+    n_min = int(min(np.sum(y == 0), np.sum(y == 1)))
+    if selection == "grid":
+        if n_min < 2:
+            raise InputError(
+                f"the grid search needs at least 2 patches of each class; the bag gives "
+                f"{int(np.sum(y == 1))} untraversable and {int(np.sum(y == 0))} traversable "
+                "(press the button more often, or pass params)")
+        n_splits = int(min(10, n_min))
+        skf = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=seed)
+        tr, val = next(iter(skf.split(np.zeros(y.size), y)))
+        sel = _stratified_subsample(tr, y, n_select, as_generator(seed))
+        params, val_auc = _select_grid(method, X, y, sel, val, cfg, seed)
+        return dict(params), {"selection": "grid search on validation ROC AUC",
+                              "validation_roc_auc": float(val_auc), "n_select": int(sel.size),
+                              "n_validation": int(val.size)}
+    if selection == "lml":
+        if not method.startswith("gpc"):
+            raise InputError(f"selection='lml' is for the GPC methods, not {method!r}; use "
+                             "selection='grid'")
+        sel = _stratified_subsample(np.arange(y.size), y, n_select, as_generator(seed))
+        out = _select_lml(method, X, y, sel, cfg, seed, guard=True)
+        params = {k: float(out[k]) for k in ("theta1", "theta2", "theta3", "theta4")}
+        return params, {"selection": "Laplace LML (L-BFGS-B), theta4 guarded",
+                        "theta4_floor": float(out["theta4_floor"]),
+                        "median_sq_dist": float(out["median_sq_dist"]),
+                        "guard_active": bool(out["guard_active"]), "lml": float(out["lml"]),
+                        "n_select": int(sel.size)}
+    raise InputError(f"unknown selection {selection!r}; expected 'grid' or 'lml'")
+
+
+# ------------------------------------------------------------------------------ simulate
+
+def simulate_demonstration_bag(out_bag: str | Path, quick: bool = True, seed: int = 0,
+                               flavour: str = "mcap", force: bool = False,
+                               config: Config | None = None, demonstration=None,
+                               arena_config=None) -> dict:
+    """Simulate a demonstration (:func:`terragp.sim.simulate_demonstration`) and write it as a
+    bag with :func:`terragp.io.write_demonstration_log`.
+
+    Parameters
+    ----------
+    out_bag : str or Path
+        Bag to create: a folder for ``"mcap"`` / ``"sqlite3"``, a ``.bag`` file for ``"ros1"``.
+    quick : bool
+        The 20 m arena with a 45 m drive and 4 presses (a few seconds) instead of the paper-sized
+        40 m arena, 258 m and 16 presses.
+    seed : int
+        Seeds the world, the operator and the sensors.
+    flavour : {"mcap", "sqlite3", "ros1"}
+    force : bool
+        Replace an existing bag.
+    config : Config, optional
+        Topic names and the joystick button written (the defaults of ``terragp config dump``).
+    demonstration : terragp.sim.DemonstrationConfig, optional
+        Drive settings (overrides ``quick``'s).
+    arena_config : terragp.sim.ArenaConfig, optional
+        World settings (overrides ``quick``'s).
+
+    Returns
+    -------
+    dict
+        ``bag``, ``flavour``, ``n_clouds``, ``n_presses``, ``path_length_m``, ``duration_s``,
+        ``simulate_s``, ``write_s``.
+
+    Raises
+    ------
+    OutputExistsError
+        ``out_bag`` exists and ``force`` is false (checked before simulating).
+    """
+    from terragp.io import write_demonstration_log
+    from terragp.io.bag_write import _check_flavour, _check_target
+    from terragp.sim import simulate_demonstration
+
+    cfg = _config(config)
+    path = Path(out_bag)
+    _check_flavour(path, flavour)
+    _check_target(path, force)
+    t0 = time.perf_counter()
+    log = simulate_demonstration(rng=int(seed), quick=quick, config=demonstration,
+                                 arena_config=arena_config)
+    t1 = time.perf_counter()
+    written = write_demonstration_log(log, path, flavour=flavour, config=cfg, force=force)
+    t2 = time.perf_counter()
+    return {"bag": str(written), "flavour": flavour, "n_clouds": len(log.clouds),
+            "n_presses": int(np.asarray(log.button_stamps_ns).size),
+            "path_length_m": float(log.meta.get("path_length_m", float("nan"))),
+            "duration_s": float(log.meta.get("duration_s", float("nan"))),
+            "simulate_s": t1 - t0, "write_s": t2 - t1}
+
+
+# ------------------------------------------------------------------------------ train
+
+def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
+                                  config: Config | None = None, method: str = "gpc_height",
+                                  seed: int = 0, force: bool = False, params: dict | None = None,
+                                  selection: str = "grid", max_train: int | None = 2000,
+                                  n_select: int = 400, show_progress: bool = False) -> dict:
+    """Train a traversability model on a demonstration bag and save it.
+
+    The bag is read with :func:`terragp.io.read_demonstration_log` (``config.topics``,
+    ``config.joy``, ``config.camera``, ``config.timing``); the labelled patches are built by
+    :func:`terragp.terrain.build_patch_set` with ``config.grid`` and ``config.labelling``; the
+    classifier is the pipeline's :class:`~terragp.terrain.classifiers.TraversabilityClassifier`
+    (default ``gpc_height``: Laplace GPC, ``m(x) = theta1 log(theta2 ||x||^2)``,
+    ``k = theta3 exp(-||xi - xj||^2 / (2 theta4)) xi.T xj`` on origin-scaled cell heights).
+
+    Parameters
+    ----------
+    bag : str or Path
+        ROS 1 ``.bag`` or ROS 2 bag folder (sqlite3 or MCAP).
+    out_model : str or Path
+        Model file to write (``.npz``).
+    config : Config, optional
+        ``terragp.config.load_config(FILE)``; defaults to ``Config()``.
+    method : str
+        One of :data:`terragp.terrain.classifiers.METHODS`.
+    seed : int
+        Seeds the subsampling, the split and the fits.
+    force : bool
+        Overwrite ``out_model``.
+    params : dict, optional
+        Fixed hyperparameters (GPC: ``theta1..theta4``; SVM: ``C``, ``gamma``; heuristic:
+        ``slope_max_deg``, ``roughness_max_m``, ``step_max_m``); skips the selection.
+    selection : {"grid", "lml"}
+        How hyperparameters are chosen without ``params``: ``"grid"``, the pipeline's grid
+        search on validation ROC AUC (``train_model``); ``"lml"`` (GPC only), the Laplace-LML
+        optimisation with the length-scale-collapse guard (``theta4`` bounded below by 0.25 x
+        the median squared distance between training inputs).
+    max_train : int or None
+        Stratified subsample the final model is fitted on (GPC cost is O(n^3)); None: all.
+    n_select : int
+        Patches that score each grid point (or feed the LML optimisation).
+    show_progress : bool
+
+    Returns
+    -------
+    dict
+        ``model``, ``method``, ``params``, ``n_patches``, ``n_untraversable``, ``n_train``,
+        ``selection``, ``counts`` (candidate poses and drops), ``read_s``, ``patches_s``,
+        ``select_s``, ``train_s``, ``training_data_sha256``.
+
+    Raises
+    ------
+    OutputExistsError
+        ``out_model`` exists and ``force`` is false (checked before reading the bag).
+    LogReadError
+        The bag cannot be read as a demonstration (missing topic, wrong type, ...).
+    InputError
+        No labelled patch, or one class only (no button press gave a complete patch).
+    """
+    from terragp._rng import as_generator
+    from terragp.evaluation.traversability_experiment import _stratified_subsample
+    from terragp.gp.serialize import estimator_to_state
+    from terragp.io import hash_training_data, read_demonstration_log, save_model
+    from terragp.terrain.patches import build_patch_set
+
+    check_method(method)
+    cfg = _config(config)
+    out = Path(out_model)
+    _check_new_file(out, force)
+    if n_select < 20:
+        raise InputError(f"n_select={n_select} is too small to score a grid point; use >= 20")
+    pcfg, lcfg = _patch_and_label_config(cfg)
+    times: dict[str, float] = {}
+    t0 = time.perf_counter()
+    log = read_demonstration_log(bag, cfg)
+    times["read_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ps = build_patch_set(log, pcfg, lcfg, arena=None, show_progress=show_progress)
+    times["patches_s"] = time.perf_counter() - t0
+    y = ps.y
+    n_pos = int(y.sum())
+    if len(ps) == 0:
+        raise InputError(
+            f"{bag}: no labelled patch could be built ({json.dumps(ps.counts)}); check the "
+            "camera extrinsic (camera.*), grid.min_points_per_cell and that clouds overlap the "
+            "driven path")
+    if n_pos == 0 or n_pos == len(ps):
+        which = "untraversable" if n_pos == 0 else "traversable"
+        raise InputError(
+            f"{bag}: the {len(ps)} labelled patches hold no {which} example "
+            f"({int(np.asarray(log.button_stamps_ns).size)} button presses on "
+            f"{cfg.topics.joy}, button {cfg.joy.button}; presses without patches: "
+            f"{ps.meta.get('presses_without_patches')}); a classifier needs both: check "
+            "joy.button and labelling.ahead_*")
+    X = ps.features(REPRESENTATION[method])
+    t0 = time.perf_counter()
+    if params is None:
+        params, sel_info = _select_params(method, X, y, selection, int(seed), int(n_select))
+    else:
+        params, sel_info = dict(params), {"selection": "given"}
+    times["select_s"] = time.perf_counter() - t0
+    idx = _stratified_subsample(np.arange(y.size), y, max_train, as_generator(int(seed)))
+    Xt, yt = X[idx], y[idx]
+    t0 = time.perf_counter()
+    clf = TraversabilityClassifier(method, params, random_state=int(seed)).fit(Xt, yt)
+    times["train_s"] = time.perf_counter() - t0
+
+    arrays: dict[str, np.ndarray] = {}
+    meta: dict[str, Any] = {
+        "schema": _MODEL_SCHEMA, "method": method, "params": params,
+        "fitted_params": clf.fitted_params_, "selection": sel_info, "seed": int(seed),
+        "classes": {"0": "traversable", "1": "untraversable"}, "positive_class": 1,
+        "output": "p(untraversable) = predict_proba(X)",
+        "training": {"n_patches": len(ps), "n_untraversable": n_pos, "n_train": int(idx.size),
+                     "counts": ps.counts, "bag": str(bag),
+                     "bag_flavour": log.meta.get("flavour"),
+                     "presses": int(np.asarray(log.button_stamps_ns).size),
+                     "presses_without_patches": ps.meta.get("presses_without_patches", []),
+                     "skipped_presses": ps.meta.get("skipped_presses", [])},
+    }
+    if method.startswith("gpc"):
+        gp_arrays, gp_meta = estimator_to_state(clf.estimator_)
+        arrays.update({f"gp__{k}": v for k, v in gp_arrays.items()})
+        arrays["scale"] = np.asarray(clf.scaler_.scale_, dtype=float)
+        meta["gp"] = gp_meta
+        meta["scaling"] = ("x / scale (origin scaling, not centred: median ||x||^2 = 1 on the "
+                           "training set)")
+    else:  # refitted on load, deterministically, from these arrays and params
+        arrays["X_train"] = np.asarray(Xt, dtype=float)
+        arrays["y_train"] = np.asarray(yt, dtype=np.int64)
+    cloud_frame = log.clouds[0].frame_id if log.clouds else None
+    feature_spec = {
+        "representation": REPRESENTATION[method], "method": method,
+        "n_features": int(X.shape[1]),
+        "grid_cells": pcfg.n_cells, "cell_size_m": pcfg.cell_size_m,
+        "patch": pcfg.to_dict(), "label": lcfg.to_dict(),
+        "feature_order": ("cell heights, row-major: rows along the heading (rear to front), "
+                          "columns right to left" if REPRESENTATION[method] == "height"
+                          else "slope_deg, roughness_m, step_m"),
+        "frames": {"poses": log.odometry.frame_id, "robot": log.odometry.child_frame_id,
+                   "clouds": cloud_frame, "patch": "heading-aligned, gravity-aligned",
+                   "camera_extrinsic_source": log.meta.get("camera_extrinsic_source")},
+        "topics": asdict(cfg.topics), "joy_button": cfg.joy.button,
+    }
+    sha = hash_training_data(Xt, yt)
+    save_model(out, MODEL_KIND, arrays, meta, feature_spec=feature_spec,
+               training_data_sha256=sha, force=force)
+    return {"model": str(out), "method": method, "params": params, "n_patches": len(ps),
+            "n_untraversable": n_pos, "n_train": int(idx.size),
+            "selection": sel_info.get("selection"), "counts": ps.counts,
+            "training_data_sha256": sha, **times}
+
+
+# ------------------------------------------------------------------------------ load
+
+def load_traversability_model(path: str | Path) -> TraversabilityModel:
+    """Read a model file written by :func:`train_traversability_from_bag` (no pickle).
+
+    Raises
+    ------
+    ModelFileError
+        Not a model file, unknown format version, truncated or altered file, or a model of
+        another kind (a motion model: "... is a 'motion' model, but a 'traversability' model is
+        needed here").
+    """
+    from terragp.gp.serialize import estimator_from_state
+    from terragp.io import load_model, read_model_header
+
+    p = Path(path)
+    arrays, meta = load_model(p, expected_kind=MODEL_KIND)
+    header = read_model_header(p)
+    if meta.get("schema") != _MODEL_SCHEMA or meta.get("method") not in METHODS:
+        raise ModelFileError(
+            f"{p} is a traversability model of another layout (schema {meta.get('schema')!r}); "
+            "retrain it with `terragp traversability train --bag BAG --out MODEL`")
+    spec = header.get("feature_spec", {})
+    try:
+        pcfg = PatchConfig(**spec["patch"])
+        lcfg = LabelConfig(**spec["label"])
+        clf = TraversabilityClassifier(meta["method"], meta["params"],
+                                       random_state=int(meta.get("seed", 0)))
+        if clf.method.startswith("gpc"):
+            gp = {k[4:]: v for k, v in arrays.items() if k.startswith("gp__")}
+            clf.estimator_ = estimator_from_state(gp, meta["gp"])
+            clf.scaler_ = OriginScaler(per_feature=clf.representation == "gestalt",
+                                       scale_=np.asarray(arrays["scale"], dtype=float))
+            clf.fitted_params_ = dict(meta.get("fitted_params", {}))
+        else:
+            clf.fit(arrays["X_train"], arrays["y_train"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise ModelFileError(f"{p}: the traversability model is incomplete ({err}); retrain "
+                             "it") from err
+    return TraversabilityModel(clf, pcfg, lcfg, header)
+
+
+# ------------------------------------------------------------------------------ map
+
+def _map_outputs(out: Path, flavour: str) -> dict[str, Path]:
+    bag = out / ("map.bag" if flavour == "ros1" else "map")
+    return {"png": out / "map.png", "npz": out / "map.npz", "bag": bag}
+
+
+def _check_map_dir(out: Path, flavour: str, force: bool) -> dict[str, Path]:
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"{out} exists and is not a folder; choose another --out")
+    paths = _map_outputs(out, flavour)
+    there = [str(p) for p in paths.values() if p.exists()]
+    if there and not force:
+        raise OutputExistsError(
+            f"{out} already holds a map ({', '.join(there)}); pass --force (force=True) to "
+            "overwrite it, or choose another --out")
+    return paths
+
+
+def _elevation_grid(points: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, cell_m: float,
+                    min_points: int) -> np.ndarray:
+    """Median height of the points in each map cell, (nx, ny); NaN below ``min_points``."""
+    nx, ny = x_m.size, y_m.size
+    ox, oy = x_m[0] - 0.5 * cell_m, y_m[0] - 0.5 * cell_m
+    ix = np.floor((points[:, 0] - ox) / cell_m).astype(np.int64)
+    iy = np.floor((points[:, 1] - oy) / cell_m).astype(np.int64)
+    ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    cid, z = ix[ok] * ny + iy[ok], points[ok, 2]
+    out = np.full(nx * ny, np.nan)
+    if cid.size == 0:
+        return out.reshape(nx, ny)
+    order = np.lexsort((z, cid))
+    cid, z = cid[order], z[order]
+    cnt = np.bincount(cid, minlength=nx * ny)
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    has = cnt >= max(1, int(min_points))
+    lo = start[has] + (cnt[has] - 1) // 2
+    hi = start[has] + cnt[has] // 2
+    out[has] = 0.5 * (z[lo] + z[hi])
+    return out.reshape(nx, ny)
+
+
+def map_traversability_from_bag(bag: str | Path, model: str | Path | TraversabilityModel,
+                                out_dir: str | Path, *, config: Config | None = None,
+                                force: bool = False, cell_m: float = 0.5,
+                                extent: tuple[float, float, float, float] | None = None,
+                                heading_rad: float = 0.0, flavour: str = "mcap") -> dict:
+    """A traversability map of the area a bag saw, as PNG, ``.npz`` and a map bag.
+
+    Every cell of a ``cell_m`` grid over the area is a hypothetical pose (heading
+    ``heading_rad`` in ``odom``); its patch is cut from all clouds of the bag placed by the
+    odometry (:func:`terragp.terrain.global_points`) exactly as the training patches were (the
+    model's own patch settings), and the model gives p(untraversable) and its normalized entropy
+    (:func:`terragp.terrain.traversability_map`). Cells without a complete patch are unknown
+    (NaN; -1 in the OccupancyGrid). The layouts are in the module docstring.
+
+    Parameters
+    ----------
+    bag : str or Path
+        Demonstration bag (clouds, odometry, joystick; as for training).
+    model : str, Path or TraversabilityModel
+        A model file of kind ``"traversability"`` or a loaded model.
+    out_dir : str or Path
+        Folder for ``map.png``, ``map.npz`` and the bag ``map`` (``map.bag`` for ROS 1).
+    config : Config, optional
+    force : bool
+        Overwrite a previous map in ``out_dir``.
+    cell_m : float
+        Map cell size (m).
+    extent : (xmin, xmax, ymin, ymax), optional
+        Area in ``odom``; default the bounding box of all points.
+    heading_rad : float
+        Heading of the hypothetical poses.
+    flavour : {"mcap", "sqlite3", "ros1"}
+        Of the map bag.
+
+    Returns
+    -------
+    dict
+        ``png``, ``npz``, ``bag``, ``shape`` (nx, ny), ``origin_xy_m``, ``cell_size_m``,
+        ``coverage`` (share of cells with a prediction), ``n_points``, ``method``,
+        ``mean_p_untraversable``, ``read_s``, ``map_s``, ``write_s``.
+
+    Raises
+    ------
+    OutputExistsError
+        ``out_dir`` already holds a map and ``force`` is false (checked first).
+    ModelFileError
+        ``model`` is not a traversability model (e.g. a motion model).
+    LogReadError
+        The bag cannot be read as a demonstration.
+    """
+    from terragp.evaluation import plots
+    from terragp.io import read_demonstration_log, write_map_bag
+    from terragp.io.bag_write import _check_flavour
+    from terragp.terrain.gravity import interpolate_poses
+    from terragp.terrain.maps import traversability_map
+    from terragp.terrain.patches import global_points
+
+    cfg = _config(config)
+    if not cell_m > 0:
+        raise InputError(f"cell_m={cell_m} must be > 0")
+    out = Path(out_dir)
+    paths = _check_map_dir(out, flavour, force)
+    _check_flavour(paths["bag"], flavour)
+    tm = model if isinstance(model, TraversabilityModel) else load_traversability_model(model)
+    if tm.patch_config.height_reference != "support":
+        raise InputError("this model was trained with grid.height_reference: pose; a map needs "
+                         "'support' (map poses have no robot height): retrain with the default")
+    t0 = time.perf_counter()
+    log = read_demonstration_log(bag, cfg)
+    read_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pts = global_points(log)
+    tmap = traversability_map(pts, tm.predict_proba, tm.representation, tm.patch_config,
+                              spacing_m=float(cell_m), extent=extent,
+                              heading_rad=float(heading_rad))
+    if tmap.x_m.size == 0 or tmap.y_m.size == 0:
+        raise InputError(f"the map area is smaller than one cell of {cell_m} m; lower cell_m or "
+                         "widen the extent")
+    elev = _elevation_grid(pts, tmap.x_m, tmap.y_m, float(cell_m),
+                           tm.patch_config.min_points_per_cell)
+    map_s = time.perf_counter() - t0
+    p_unt = np.asarray(tmap.probability, dtype=float)
+    p_trav = np.where(np.isfinite(p_unt), 1.0 - p_unt, np.nan)
+    origin = (float(tmap.x_m[0] - 0.5 * cell_m), float(tmap.y_m[0] - 0.5 * cell_m))
+    path_xy = np.asarray(log.odometry.position, dtype=float)[:, :2]
+    presses = np.asarray(log.button_stamps_ns, dtype=np.int64)
+    press_xy = (interpolate_poses(log.odometry, presses)[0][:, :2] if presses.size
+                else np.zeros((0, 2)))
+    info = {"frame_id": log.odometry.frame_id, "heading_rad": float(heading_rad),
+            "method": tm.method, "model_training_data_sha256":
+            tm.header.get("training_data_sha256"), "bag": str(bag),
+            "coverage": tmap.coverage, "layout": "grid[ix, iy]; cell centre = origin_xy_m + "
+            "(ix + 0.5, iy + 0.5) * cell_size_m; NaN = unknown"}
+
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / f".map.npz.{np.random.default_rng().integers(1 << 30)}.tmp"
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(
+                fh, p_untraversable=p_unt, p_traversable=p_trav,
+                entropy=np.asarray(tmap.entropy, dtype=float), elevation=elev,
+                x_m=np.asarray(tmap.x_m, dtype=float), y_m=np.asarray(tmap.y_m, dtype=float),
+                origin_xy_m=np.asarray(origin), cell_size_m=np.asarray(float(cell_m)),
+                path_xy=path_xy, press_xy=press_xy, info=np.asarray(json.dumps(info)))
+        tmp.replace(paths["npz"])
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    plots.traversability_map_figure(tmap, log, paths["png"], title=tm.method)
+    stamp = int(log.odometry.stamp_ns[-1])
+    write_map_bag(paths["bag"], p_trav, origin_xy_m=origin, cell_size_m=float(cell_m),
+                  entropy=tmap.entropy, elevation=elev, frame_id=log.odometry.frame_id,
+                  stamp_ns=stamp, driven_path=log.odometry, flavour=flavour, force=force)
+    write_s = time.perf_counter() - t0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean_p = float(np.nanmean(p_unt)) if np.isfinite(p_unt).any() else float("nan")
+    return {"png": str(paths["png"]), "npz": str(paths["npz"]), "bag": str(paths["bag"]),
+            "shape": [int(s) for s in p_unt.shape], "origin_xy_m": list(origin),
+            "cell_size_m": float(cell_m), "coverage": float(tmap.coverage),
+            "n_points": int(pts.shape[0]), "method": tm.method, "mean_p_untraversable": mean_p,
+            "read_s": read_s, "map_s": map_s, "write_s": write_s}
