@@ -1,54 +1,81 @@
-"""``terragp demo``: the main job on built-in data, for a newcomer's first run."""
+"""``terragp demo``: both seed experiments on built-in simulated data, for a first run.
+
+Runs the quick reproductions of seed 000 (traversability from demonstration) and seed 001
+(terrain-aware position prediction) into ``OUT/traversability`` and ``OUT/motion``, writes
+``OUT/report.md`` linking both, and says where everything is.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
-import numpy as np
+__all__ = ["register", "run_demo"]
 
-__all__ = ["register", "run_gp_demo"]
+_METHODS = ("gpc_height", "gpc_gestalt", "svm_height", "svm_gestalt", "heuristic_gestalt")
+_MODELS = ("dynamic_gp", "dynamic_svm_knn", "averaged")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="run the built-in demonstration and say where the results are")
+    p = sub.add_parser("demo", help="run both seed experiments on built-in simulated data")
     p.add_argument("--out", default="terragp-demo", help="output folder (default: terragp-demo)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--full", action="store_true",
+                   help="the paper-sized runs instead of the quick ones (about 10 minutes)")
     p.add_argument("--force", action="store_true", help="overwrite an existing demo report")
     p.set_defaults(func=_run)
 
 
-def run_gp_demo(seed: int = 0) -> dict:
-    """A small binary GP classification with seed 000's prior, fitted by LML optimisation.
+def run_demo(out: str | Path, seed: int = 0, quick: bool = True, force: bool = False) -> dict:
+    """Run both reproductions; return ``{"traversability": metrics, "motion": metrics, ...}``."""
+    from terragp._outdir import prepare_output_dir
+    from terragp.evaluation.motion_experiment import reproduce_motion
+    from terragp.evaluation.traversability_experiment import reproduce_traversability
 
-    Returns a dict of what was done (sizes, hyperparameters, test accuracy and entropy).
-    """
-    from terragp.gp import GPClassifier, LogMean, berczi_kernel
-
-    rng = np.random.default_rng(seed)
-    n, d = 400, 25
-    rough = rng.lognormal(-3.0, 0.7, size=n)
-    X = rough[:, None] * rng.standard_normal((n, d))
-    y = (np.ptp(X, axis=1) + 0.02 * rng.standard_normal(n) > 0.25).astype(int)
-    Xtr, ytr, Xte, yte = X[:300], y[:300], X[300:], y[300:]
+    out = prepare_output_dir(out, force=force)
     t0 = time.perf_counter()
-    clf = GPClassifier(kernel=berczi_kernel(1.0, 1.0), mean=LogMean(0.5, 1.0),
-                       random_state=seed).fit(Xtr, ytr)
-    fit_s = time.perf_counter() - t0
-    p = clf.predict_proba(Xte)[:, 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        h = -(np.where(p > 0, p * np.log2(p), 0) + np.where(p < 1, (1 - p) * np.log2(1 - p), 0))
-    acc = float(np.mean(clf.predict(Xte) == yte))
-    return {"n_train": len(ytr), "n_test": len(yte), "n_features": d,
-            "positives": float(ytr.mean()), "kernel": repr(clf.kernel_), "mean": repr(clf.mean_),
-            "lml": float(clf.log_marginal_likelihood_value_), "fit_s": fit_s,
-            "test_accuracy": acc, "median_entropy": float(np.median(h))}
+    print("terragp demo [1/2]: seed 000, traversability from a simulated demonstration",
+          file=sys.stderr, flush=True)
+    trav = reproduce_traversability(out / "traversability", quick=quick, seed=seed, force=force)
+    t1 = time.perf_counter()
+    print("terragp demo [2/2]: seed 001, terrain-aware position prediction on simulated drives",
+          file=sys.stderr, flush=True)
+    motion = reproduce_motion(out / "motion", quick=quick, seed=seed, force=force)
+    t2 = time.perf_counter()
+    lines = ["# terragp demo", "",
+             f"Simulated data, seed {seed}, {'quick' if quick else 'full'} runs. "
+             f"Traversability {t1 - t0:.0f} s, motion {t2 - t1:.0f} s.", "",
+             "- [Seed 000: traversability from demonstration](traversability/report.md)",
+             "- [Seed 001: terrain-aware position prediction](motion/report.md)", "",
+             "## Traversability (test folds)", "",
+             "| method | ROC AUC | AP | median entropy correct | median entropy wrong |",
+             "|---|---|---|---|---|"]
+    for k in _METHODS:
+        m = trav[k]
+        lines.append(f"| {k} | {m['roc_auc']:.3f} | {m['average_precision']:.3f} | "
+                     f"{m['median_entropy_correct']:.3f} | {m['median_entropy_wrong']:.3f} |")
+    lines += ["", "## Motion (test drive)", "", "| model | SMSE v | SMSE omega | MSDE_10 (m) |",
+              "|---|---|---|---|"]
+    for k in _MODELS:
+        m = motion[k]
+        lines.append(f"| {k} | {m['smse_v']:.3f} | {m['smse_omega']:.3f} | {m['msde_10']:.3f} |")
+    (out / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return {"out": str(out), "traversability": trav, "motion": motion,
+            "traversability_s": t1 - t0, "motion_s": t2 - t1}
 
 
 def _run(args: argparse.Namespace) -> int:
-    info = run_gp_demo(args.seed)
-    print("terragp demo: binary GP classification with seed 000's prior "
-          "(log mean, SE x dot-product kernel), hyperparameters by LML optimisation")
-    for k, v in info.items():
-        print(f"  {k}: {v:.4g}" if isinstance(v, float) else f"  {k}: {v}")
+    res = run_demo(args.out, seed=args.seed, quick=not args.full, force=args.force)
+    out = Path(res["out"])
+    trav, motion = res["traversability"], res["motion"]
+    print(f"\nterragp demo done ({res['traversability_s'] + res['motion_s']:.0f} s), simulated data:")
+    print(f"  traversability: {trav['n_patches']} labelled patches "
+          f"({trav['n_untraversable']} untraversable); ROC AUC "
+          + ", ".join(f"{k} {trav[k]['roc_auc']:.3f}" for k in _METHODS))
+    print("  motion: MSDE_10 " + ", ".join(f"{k} {motion[k]['msde_10']:.3f} m" for k in _MODELS)
+          + f"; terrain classification accuracy {motion['classification']['accuracy']:.3f}")
+    print(f"  reports: {out / 'report.md'}, {out / 'traversability' / 'report.md'}, "
+          f"{out / 'motion' / 'report.md'}")
     return 0
