@@ -16,6 +16,7 @@ training folds. Both sizes are in the report.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import platform
@@ -89,21 +90,25 @@ class ExperimentConfig:
     lml_theta4_floor : float
         Guard: ``theta4 >= floor * median squared distance`` between training inputs.
     map_spacing_m : float
+    blas_threads : int or None
+        BLAS threads during the fits (None: the library default).
     """
 
     n_folds: int = 10
     methods: tuple[str, ...] = METHODS
-    max_train: int | None = 2000
+    max_train: int | None = 3000
     n_select: int = 400
     gpc_grid: dict = field(default_factory=lambda: {
-        "theta1": [0.5, 2.0], "theta2": [0.03, 0.3], "theta3": [3.0, 30.0], "theta4": [0.3, 3.0]})
+        "theta1": [0.3, 1.0, 3.0], "theta2": [0.01, 0.03, 0.1], "theta3": [3.0, 30.0, 300.0],
+        "theta4": [0.3, 1.0, 3.0]})
     svm_grid: dict = field(default_factory=lambda: {
         "C": [1.0, 10.0, 100.0], "gamma_factor": [0.3, 1.0, 3.0]})
     heuristic_quantiles: tuple[float, ...] = (0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.99)
-    lml_folds: int = 1
+    lml_folds: int = 10
     lml_maxiter: int = 20
     lml_theta4_floor: float = 0.25
     map_spacing_m: float = 0.5
+    blas_threads: int | None = 1
 
     def __post_init__(self) -> None:
         for m in self.methods:
@@ -116,6 +121,18 @@ class ExperimentConfig:
         d["methods"] = list(self.methods)
         d["heuristic_quantiles"] = list(self.heuristic_quantiles)
         return d
+
+
+def _blas_threads(n: int | None):
+    """Limit BLAS threads (``None``: leave as is). On the shared 2-core machine one thread made a
+    GPC fit at n = 2000 six times faster than two (a two-thread call waits for a free core)."""
+    if n is None:
+        return contextlib.nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=int(n), user_api="blas")
 
 
 def _stratified_subsample(idx: np.ndarray, y: np.ndarray, n: int | None,
@@ -223,6 +240,11 @@ def cross_validate(ps: PatchSet, cfg: ExperimentConfig | None = None, seed: int 
         times; ``lml[m]``: the LML selection on the first ``lml_folds`` folds.
     """
     cfg = cfg or ExperimentConfig()
+    with _blas_threads(cfg.blas_threads):
+        return _cross_validate(ps, cfg, seed, show_progress)
+
+
+def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progress: bool) -> dict:
     y = ps.y
     n_pos = int(y.sum())
     if n_pos < cfg.n_folds or (y.size - n_pos) < cfg.n_folds:
@@ -450,11 +472,13 @@ def train_model(patches_path: str | Path, out_path: str | Path, method: str = "g
         skf = StratifiedKFold(n_splits=10, shuffle=True, random_state=seed)
         tr, val = next(iter(skf.split(np.zeros(y.size), y)))
         sel = _stratified_subsample(tr, y, n_select, rng)
-        params, _ = _select_grid(method, X, y, sel, val, cfg, seed)
+        with _blas_threads(1):
+            params, _ = _select_grid(method, X, y, sel, val, cfg, seed)
     idx = _stratified_subsample(np.arange(y.size), y, max_train, rng)
-    t0 = time.perf_counter()
-    clf = TraversabilityClassifier(method, params, random_state=seed).fit(X[idx], y[idx])
-    dt = time.perf_counter() - t0
+    with _blas_threads(1):
+        t0 = time.perf_counter()
+        clf = TraversabilityClassifier(method, params, random_state=seed).fit(X[idx], y[idx])
+        dt = time.perf_counter() - t0
     _save_model(clf, X[idx], y[idx], Path(out_path),
                 {"patch_config": ps.config.get("patch", {}), "train_s": dt})
     return {"method": method, "params": params, "n_train": int(idx.size), "train_s": dt,
@@ -676,7 +700,7 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, seed: int
 
     out = prepare_output_dir(out_dir, force)
     if config is None:
-        config = (ExperimentConfig(max_train=600, n_select=250, lml_folds=1, lml_maxiter=15,
+        config = (ExperimentConfig(max_train=600, n_select=200, lml_folds=10, lml_maxiter=15,
                                    map_spacing_m=0.5)
                   if quick else ExperimentConfig())
     timings: dict[str, float] = {}
@@ -689,7 +713,7 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, seed: int
         cv = cross_validate(ps, config, seed=seed)
     agg = _aggregate(cv)
     lml = _lml_summary(cv)
-    with stage("map", timings):
+    with stage("map", timings), _blas_threads(config.blas_threads):
         arena = arena_from_log(log)
         pts = global_points(log)
         params = _median_params(agg["gpc_height"]["params_per_fold"]) if "gpc_height" in agg else None
