@@ -80,17 +80,17 @@ def write_plain_drive(path: Path, flavour: str, schedule: list[tuple[float, str]
     (tc, vc, wc), (ti, az), (tp, x, y, th) = simulate(duration_s, schedule, seed)
     b = plain.PlainBag(path, flavour)
     for tk, vk, wk in zip(tc, vc, wc):
-        t = T0 + int(round(tk * SEC))
+        t = T0 + int(np.rint(tk * SEC))
         if stamped:
             b.add(cmd_topic, "geometry_msgs/msg/TwistStamped", t, b.twist_stamped(t, vk, wk))
         else:
             b.add(cmd_topic, "geometry_msgs/msg/Twist", t, b.twist(vk, wk))
     for tk, ak in zip(ti, az):
-        t = T0 + int(round(tk * SEC))
+        t = T0 + int(np.rint(tk * SEC))
         b.add("/imu/data", "sensor_msgs/msg/Imu", t, b.imu(t, az=float(ak)))
     if odometry:
         for i in range(0, tp.size, 2):  # 50 Hz
-            t = T0 + int(round(tp[i] * SEC))
+            t = T0 + int(np.rint(tp[i] * SEC))
             b.add("/odom", "nav_msgs/msg/Odometry", t,
                   b.odom(t, float(x[i]), float(y[i]), yaw=float(th[i])))
     return b.close()
