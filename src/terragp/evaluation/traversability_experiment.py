@@ -346,7 +346,8 @@ def _lml_summary(cv: dict) -> dict:
             "lml_s": float(np.mean([r["lml_s"] for r in g])),
             "grid_select_s": float(np.mean([r["grid_select_s"] for r in g])),
             "guard_active_folds": int(sum(r["guard_active"] for r in g)),
-            "theta": [{k: r[k] for k in ("theta1", "theta2", "theta3", "theta4", "theta4_floor")}
+            "theta": [{k: r[k] for k in ("fold", "theta1", "theta2", "theta3", "theta4",
+                                         "theta4_floor", "test_auc", "guard_active")}
                       for r in g],
             "unguarded": [{k: r[k] for k in ("fold", "theta1", "theta2", "theta3", "theta4",
                                              "test_auc", "val_auc", "lml", "median_sq_dist")}
@@ -628,9 +629,11 @@ def _write_report(path: Path, metrics: dict, figs: dict) -> None:
                  "median squared distance between training inputs. Without it (fold 0):")
         for m, r in lml.items():
             for u in r["unguarded"]:
+                same = [t for t in r["theta"] if t["fold"] == u["fold"]]
+                g_auc = f"; guarded on the same fold {same[0]['test_auc']:.4f}" if same else ""
                 L.append(f"- `{m}`: theta4 = {u['theta4']:.3g} (median squared distance "
                          f"{u['median_sq_dist']:.3g}), test AUC {u['test_auc']:.4f}, "
-                         f"LML {u['lml']:.1f}")
+                         f"LML {u['lml']:.1f}{g_auc}")
         L.append("")
         L.append("The results table uses the grid selection for every method (the paper's "
                  "protocol).\n")
