@@ -16,7 +16,6 @@ from terragp.gp.likelihoods import Gaussian, Logistic, Probit
 from terragp.gp.means import ConstantMean, LogMean
 from terragp.gp.models import GPClassifier, GPRegressor
 
-from gp_testing import fd_gradient
 
 
 def _binary_data(rng, n=120, d=3):
@@ -84,7 +83,7 @@ def test_regression_matches_sklearn(rng):
     np.testing.assert_allclose(sd, sd2, rtol=1e-8)
 
 
-def test_gpr_lml_gradient_matches_finite_differences(rng):
+def test_gpr_lml_gradient_matches_finite_differences(rng, fd_gradient):
     X = rng.normal(size=(30, 2))
     y = np.cos(X[:, 1]) + 0.5 + 0.1 * rng.normal(size=30)
     r = GPRegressor(kernel=ConstantKernel(1.0) * SquaredExponential(np.array([0.7, 1.4])),
@@ -96,7 +95,7 @@ def test_gpr_lml_gradient_matches_finite_differences(rng):
 
 
 @pytest.mark.parametrize("likelihood", ["logistic", "probit"])
-def test_binary_lml_gradient_with_log_mean(rng, likelihood):
+def test_binary_lml_gradient_with_log_mean(rng, likelihood, fd_gradient):
     X, y = _binary_data(rng, n=70, d=4)
     X *= 0.3
     clf = GPClassifier(kernel=berczi_kernel(2.0, 1.5), mean=LogMean(0.4, 2.0),
@@ -107,7 +106,7 @@ def test_binary_lml_gradient_with_log_mean(rng, likelihood):
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7)
 
 
-def test_multiclass_lml_gradient_and_dense_lml(rng):
+def test_multiclass_lml_gradient_and_dense_lml(rng, fd_gradient):
     n, C = 60, 3
     X = rng.normal(size=(n, 2))
     yc = np.digitize(X[:, 0] + 0.3 * X[:, 1], [-0.5, 0.5])

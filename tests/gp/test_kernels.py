@@ -15,7 +15,6 @@ from terragp.gp.kernels import (
     berczi_kernel,
 )
 
-from gp_testing import fd_gradient
 
 PAIRS = [
     (lambda: ConstantKernel(2.0) * SquaredExponential(1.3),
@@ -57,7 +56,7 @@ def test_berczi_kernel_is_the_papers_formula(rng):
 
 @pytest.mark.parametrize("make", [p[0] for p in PAIRS]
                          + [lambda: SquaredExponential(np.array([0.4, 2.0, 1.1])) * DotProduct(0.3)])
-def test_kernel_gradients_match_finite_differences(make, rng):
+def test_kernel_gradients_match_finite_differences(make, rng, fd_gradient):
     X = rng.normal(size=(9, 3))
     k = make()
     grads = list(k.gradient(X))

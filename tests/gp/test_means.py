@@ -3,7 +3,6 @@ import pytest
 
 from terragp.gp.means import ConstantMean, LogMean, Mean, ZeroMean
 
-from gp_testing import fd_gradient
 
 
 def test_log_mean_formula_and_origin(rng):
@@ -19,7 +18,7 @@ def test_log_mean_formula_and_origin(rng):
 
 @pytest.mark.parametrize("mean", [LogMean(0.7, 2.5), ConstantMean(0.3),
                                   LogMean(1.2, 0.4, theta1_bounds="fixed")])
-def test_mean_gradient_matches_finite_differences(mean, rng):
+def test_mean_gradient_matches_finite_differences(mean, rng, fd_gradient):
     X = rng.normal(size=(8, 4))
     G = mean.gradient(X)
     assert G.shape == (8, mean.n_dims)
