@@ -295,7 +295,7 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
         No labelled patch, or one class only (no button press gave a complete patch).
     """
     from terragp._rng import as_generator
-    from terragp.evaluation.traversability_experiment import _stratified_subsample
+    from terragp.evaluation.traversability_experiment import _blas_threads, _stratified_subsample
     from terragp.gp.serialize import estimator_to_state
     from terragp.io import hash_training_data, read_demonstration_log, save_model
     from terragp.terrain.patches import build_patch_set
@@ -330,17 +330,18 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
             f"{ps.meta.get('presses_without_patches')}); a classifier needs both: check "
             "joy.button and labelling.ahead_*")
     X = ps.features(REPRESENTATION[method])
-    t0 = time.perf_counter()
-    if params is None:
-        params, sel_info = _select_params(method, X, y, selection, int(seed), int(n_select))
-    else:
-        params, sel_info = dict(params), {"selection": "given"}
-    times["select_s"] = time.perf_counter() - t0
-    idx = _stratified_subsample(np.arange(y.size), y, max_train, as_generator(int(seed)))
-    Xt, yt = X[idx], y[idx]
-    t0 = time.perf_counter()
-    clf = TraversabilityClassifier(method, params, random_state=int(seed)).fit(Xt, yt)
-    times["train_s"] = time.perf_counter() - t0
+    with _blas_threads(1):  # one BLAS thread, as the pipeline's fits (shared cores)
+        t0 = time.perf_counter()
+        if params is None:
+            params, sel_info = _select_params(method, X, y, selection, int(seed), int(n_select))
+        else:
+            params, sel_info = dict(params), {"selection": "given"}
+        times["select_s"] = time.perf_counter() - t0
+        idx = _stratified_subsample(np.arange(y.size), y, max_train, as_generator(int(seed)))
+        Xt, yt = X[idx], y[idx]
+        t0 = time.perf_counter()
+        clf = TraversabilityClassifier(method, params, random_state=int(seed)).fit(Xt, yt)
+        times["train_s"] = time.perf_counter() - t0
 
     arrays: dict[str, np.ndarray] = {}
     meta: dict[str, Any] = {
@@ -523,6 +524,7 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
         The bag cannot be read as a demonstration.
     """
     from terragp.evaluation import plots
+    from terragp.evaluation.traversability_experiment import _blas_threads
     from terragp.io import read_demonstration_log, write_map_bag
     from terragp.io.bag_write import _check_flavour
     from terragp.terrain.gravity import interpolate_poses
@@ -544,9 +546,10 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
     read_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     pts = global_points(log)
-    tmap = traversability_map(pts, tm.predict_proba, tm.representation, tm.patch_config,
-                              spacing_m=float(cell_m), extent=extent,
-                              heading_rad=float(heading_rad))
+    with _blas_threads(1):
+        tmap = traversability_map(pts, tm.predict_proba, tm.representation, tm.patch_config,
+                                  spacing_m=float(cell_m), extent=extent,
+                                  heading_rad=float(heading_rad))
     if tmap.x_m.size == 0 or tmap.y_m.size == 0:
         raise InputError(f"the map area is smaller than one cell of {cell_m} m; lower cell_m or "
                          "widen the extent")
