@@ -111,3 +111,26 @@ def test_velocity_step_mean_and_noise_mapping():
     assert a.cov[3, 3] == pytest.approx(0.01, rel=1e-6)
     assert a.cov[4, 4] == pytest.approx(0.001, rel=1e-6)
     assert a.cov[2, 2] == pytest.approx(0.25 * 0.001, rel=1e-6)
+
+
+def test_gp_terrain_classifier_state_round_trip(tiny_world, tiny_gpc):
+    import json
+
+    from terragp.motion.terrain_classifier import GPTerrainClassifier
+
+    arrays, meta = tiny_gpc.to_state()
+    assert {"gp__X_train", "gp__a", "classes", "mu", "sd", "prior", "transition"} <= set(arrays)
+    back = GPTerrainClassifier.from_state(arrays, json.loads(json.dumps(meta)))
+    assert list(back.classes_) == list(tiny_gpc.classes_)
+    F = tiny_world["F"][:15]
+    Z = tiny_gpc._prep(F)
+    np.testing.assert_allclose(back._prep(F), Z)
+    for a, b in zip(back.model_.latent_mean_and_variance(Z),
+                    tiny_gpc.model_.latent_mean_and_variance(Z)):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8)
+    # Monte Carlo class probabilities: equal up to sampling noise
+    np.testing.assert_allclose(back.predict_proba(F), tiny_gpc.predict_proba(F), atol=0.05)
+    if tiny_gpc.confusion_ is not None:
+        np.testing.assert_array_equal(back.confusion_, tiny_gpc.confusion_)
+    with pytest.raises(ValueError, match="not a GPTerrainClassifier state"):
+        GPTerrainClassifier.from_state(arrays, {**meta, "estimator": "GPVelocityModel"})

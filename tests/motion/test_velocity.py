@@ -93,3 +93,23 @@ def test_svr_and_kinematic_baselines():
     k = KinematicVelocityModel(0.8)
     out = k.predict(np.array([[0, 1.0, 0, 2.0, 0, 0]]))
     np.testing.assert_allclose(out, [[1.5, 1.25]])
+
+
+def test_gp_velocity_model_state_round_trip(tiny_world, tiny_models):
+    m = tiny_models["grass"]
+    arrays, meta = m.to_state()
+    assert {"v__X_train", "omega__alpha_0", "x_scale", "range_hi", "noise_var"} <= set(arrays)
+    assert all(isinstance(v, np.ndarray) for v in arrays.values())
+    import json
+
+    back = GPVelocityModel.from_state(arrays, json.loads(json.dumps(meta)))  # JSON-able
+    assert back.name == "grass" and back.n_train_ == m.n_train_
+    X = tiny_world["test_ds"].X[:20]
+    mean, var = m.predict(X, return_var=True, check_range=False)
+    mean2, var2 = back.predict(X, return_var=True, check_range=False)
+    np.testing.assert_allclose(mean2, mean, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(var2, var, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="missing 'noise_var'"):
+        GPVelocityModel.from_state({k: v for k, v in arrays.items() if k != "noise_var"}, meta)
+    with pytest.raises(ValueError, match="not fitted"):
+        GPVelocityModel("x").to_state()

@@ -193,6 +193,80 @@ class GPTerrainClassifier(TerrainClassifier):
         self.n_hyper = int(n_hyper)
         self.proba_method = proba_method
 
+    def to_state(self) -> tuple[dict[str, np.ndarray], dict]:
+        """The fitted classifier as plain arrays and JSON-able metadata (no pickle).
+
+        The core GPC goes through :func:`terragp.gp.serialize.estimator_to_state`.
+
+        Returns
+        -------
+        arrays : dict of str to ndarray
+            ``gp__<key>`` (the multi-class GPC), ``classes`` (terrain names), ``mu``, ``sd``
+            (standardisation of the log features), ``prior`` (class shares),
+            ``transition`` (the Bayes filter's tensor) and, when cross-validated,
+            ``confusion`` (held-out counts).
+        meta : dict
+            ``estimator`` (``"GPTerrainClassifier"``), ``gp`` (the GPC metadata), the
+            constructor settings (``n_max``, ``n_hyper``, ``maxiter``, ``cv_folds``,
+            ``p_stay``, ``proba_method``), ``kernel`` (readable) and ``features``.
+
+        Raises
+        ------
+        ValueError
+            The classifier is not fitted.
+        """
+        from terragp.gp.serialize import estimator_to_state
+
+        if not hasattr(self, "model_"):
+            raise ValueError("the terrain classifier is not fitted: nothing to save")
+        a, m = estimator_to_state(self.model_)
+        arrays = {f"gp__{k}": v for k, v in a.items()}
+        arrays.update({"classes": np.asarray(self.classes_).astype(str),
+                       "mu": np.asarray(self.mu_, dtype=float),
+                       "sd": np.asarray(self.sd_, dtype=float),
+                       "prior": np.asarray(self.prior_, dtype=float),
+                       "transition": np.asarray(self.transition_, dtype=float)})
+        if self.confusion_ is not None:
+            arrays["confusion"] = np.asarray(self.confusion_, dtype=float)
+        meta = {"estimator": "GPTerrainClassifier", "gp": m, "n_max": self.n_max,
+                "n_hyper": self.n_hyper, "maxiter": self.maxiter, "cv_folds": self.cv_folds,
+                "p_stay": self.p_stay, "proba_method": self.proba_method,
+                "kernel": str(self.kernel_fitted_),
+                "features": "log(|rfft(a_z)|[:64] + 1e-3), standardised by mu and sd"}
+        return arrays, meta
+
+    @classmethod
+    def from_state(cls, arrays: dict[str, np.ndarray], meta: dict) -> GPTerrainClassifier:
+        """Rebuild a fitted classifier from :meth:`to_state` output (nothing is executed).
+
+        Raises
+        ------
+        ValueError
+            ``meta`` is not a terrain classifier's state, or a key is missing.
+        """
+        from terragp.gp.serialize import estimator_from_state
+
+        kind = meta.get("estimator", "GPTerrainClassifier")
+        if kind != "GPTerrainClassifier":
+            raise ValueError(f"not a GPTerrainClassifier state (estimator {kind!r})")
+        try:
+            clf = cls(n_max=int(meta["n_max"]), n_hyper=int(meta["n_hyper"]),
+                      maxiter=int(meta["maxiter"]), cv_folds=int(meta["cv_folds"]),
+                      p_stay=float(meta["p_stay"]), proba_method=meta["proba_method"])
+            clf.model_ = estimator_from_state(
+                {k[4:]: v for k, v in arrays.items() if k.startswith("gp__")}, meta["gp"])
+            clf.classes_ = np.asarray(arrays["classes"]).astype(str)
+            clf.mu_ = np.asarray(arrays["mu"], dtype=float)
+            clf.sd_ = np.asarray(arrays["sd"], dtype=float)
+            clf.prior_ = np.asarray(arrays["prior"], dtype=float)
+            clf.transition_ = np.asarray(arrays["transition"], dtype=float)
+        except KeyError as err:
+            raise ValueError(f"incomplete terrain classifier state: missing {err}") from err
+        clf.kernel_fitted_ = clf.model_.kernel_
+        conf = arrays.get("confusion")
+        clf.confusion_ = None if conf is None else np.asarray(conf, dtype=float)
+        return clf
+
     def _fit_model(self, X, y, gen, final):
         from terragp.gp import GPClassifier
         from terragp.gp.kernels import ConstantKernel, SquaredExponential

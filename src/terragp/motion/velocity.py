@@ -38,6 +38,10 @@ __all__ = [
 ]
 
 
+#: Outputs of a velocity model, in column order (seed 001, footnote 2: one GP each).
+_VELOCITY_OUTPUTS = ("v", "omega")
+
+
 class OutOfRangeWarning(UserWarning):
     """Prediction inputs lie outside the range the model was trained on."""
 
@@ -270,6 +274,91 @@ class GPVelocityModel:
         self.noise_var_ = np.array([_noise_of(m) for m in self.models_]) * self.y_scaler_.scale**2
         self.n_train_ = int(Xs.shape[0])
         return self
+
+    def to_state(self) -> tuple[dict[str, np.ndarray], dict]:
+        """The fitted model as plain arrays and JSON-able metadata (no pickle).
+
+        Both GP regressions go through :func:`terragp.gp.serialize.estimator_to_state`.
+
+        Returns
+        -------
+        arrays : dict of str to ndarray
+            ``v__<key>`` and ``omega__<key>`` (the two GPs), ``x_mean``, ``x_scale``,
+            ``y_mean``, ``y_scale`` (standardisation), ``range_lo``, ``range_hi`` (training
+            range of the inputs), ``noise_var`` (observation noise of ``v`` and ``omega``).
+        meta : dict
+            ``estimator`` (``"GPVelocityModel"``), ``name``, ``n_train``, ``n_max``,
+            ``n_hyper``, ``maxiter``, ``range_margin`` and ``gp`` (``v``, ``omega``: the GP
+            metadata).
+
+        Raises
+        ------
+        ValueError
+            The model is not fitted.
+        """
+        from terragp.gp.serialize import estimator_to_state
+
+        if not hasattr(self, "models_"):
+            raise ValueError(f"the velocity model {self.name!r} is not fitted: nothing to save")
+        arrays: dict[str, np.ndarray] = {}
+        meta: dict = {"estimator": "GPVelocityModel", "name": str(self.name),
+                      "n_train": int(self.n_train_), "n_max": self.n_max,
+                      "n_hyper": self.n_hyper, "maxiter": self.maxiter,
+                      "range_margin": float(self.range_.margin), "gp": {}}
+        for out, reg in zip(_VELOCITY_OUTPUTS, self.models_):
+            a, m = estimator_to_state(reg)
+            arrays.update({f"{out}__{k}": v for k, v in a.items()})
+            meta["gp"][out] = m
+        arrays.update({"x_mean": self.x_scaler_.mean, "x_scale": self.x_scaler_.scale,
+                       "y_mean": self.y_scaler_.mean, "y_scale": self.y_scaler_.scale,
+                       "range_lo": self.range_.lo, "range_hi": self.range_.hi,
+                       "noise_var": np.asarray(self.noise_var_, dtype=float)})
+        return arrays, meta
+
+    @classmethod
+    def from_state(cls, arrays: dict[str, np.ndarray], meta: dict,
+                   name: str | None = None) -> GPVelocityModel:
+        """Rebuild a fitted model from :meth:`to_state` output (nothing is executed).
+
+        Parameters
+        ----------
+        arrays, meta
+            As returned by :meth:`to_state` (e.g. read back with :func:`terragp.io.load_model`).
+        name : str, optional
+            Overrides ``meta["name"]`` (older files did not store it).
+
+        Raises
+        ------
+        ValueError
+            ``meta`` is not a velocity model's state, or a key is missing.
+        """
+        from terragp.gp.serialize import estimator_from_state
+
+        kind = meta.get("estimator", "GPVelocityModel")
+        if kind != "GPVelocityModel":
+            raise ValueError(f"not a GPVelocityModel state (estimator {kind!r})")
+        try:
+            m = cls(str(name if name is not None else meta.get("name", "model")),
+                    n_max=int(meta["n_max"]), n_hyper=int(meta["n_hyper"]),
+                    maxiter=int(meta["maxiter"]))
+            m.x_scaler_ = _Scaler(np.asarray(arrays["x_mean"], dtype=float),
+                                  np.asarray(arrays["x_scale"], dtype=float))
+            m.y_scaler_ = _Scaler(np.asarray(arrays["y_mean"], dtype=float),
+                                  np.asarray(arrays["y_scale"], dtype=float))
+            m.range_ = _RangeCheck(np.asarray(arrays["range_lo"], dtype=float),
+                                   np.asarray(arrays["range_hi"], dtype=float),
+                                   float(meta["range_margin"]))
+            m.models_ = []
+            for out in _VELOCITY_OUTPUTS:
+                p = f"{out}__"
+                state = {k[len(p):]: v for k, v in arrays.items() if k.startswith(p)}
+                m.models_.append(estimator_from_state(state, meta["gp"][out]))
+            m.noise_var_ = np.asarray(arrays["noise_var"], dtype=float)
+            m.n_train_ = int(meta["n_train"])
+        except KeyError as err:
+            raise ValueError(f"incomplete velocity model state: missing {err}") from err
+        m._cache = [_PredictionCache(r) for r in m.models_]
+        return m
 
     def predict(self, X: np.ndarray, return_var: bool = False, check_range: bool = True
                 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
