@@ -115,6 +115,31 @@ def test_drive_log_from_plain_bag(tmp_path, flavour, stamped):
     assert list(np.unique(log.terrain)) == ["grass"] and log.terrain.size == 40
 
 
+def test_drive_log_without_odometry_only_when_allowed(tmp_path):
+    b = plain.PlainBag(tmp_path / "noodom", "mcap")
+    for i in range(10):
+        t = plain.T0 + i * plain.SEC // 20
+        b.add("/cmd_vel", "geometry_msgs/msg/Twist", t, b.twist(0.5, 0.0))
+    for i in range(50):
+        t = plain.T0 + i * plain.SEC // 100
+        b.add("/imu/data", "sensor_msgs/msg/Imu", t, b.imu(t))
+    bag = b.close()
+    with pytest.raises(LogReadError, match="no topic '/odom' for the odometry"):
+        read_drive_log(bag)
+    log = read_drive_log(bag, require_odometry=False)
+    assert log.meta["odometry"] is False and log.meta["topics"]["odometry"] is None
+    assert log.commands.stamp_ns.size == 10 and log.imu.stamp_ns.size == 50
+    assert log.pose.stamp_ns.tolist() == [plain.T0]  # placeholder: the origin, first command
+    np.testing.assert_array_equal(log.pose.position, [[0.0, 0.0, 0.0]])
+    with_odom = plain.write_plain_drive(tmp_path / "d", "mcap")
+    log = read_drive_log(with_odom, require_odometry=False)
+    assert log.meta["odometry"] is True and log.pose.stamp_ns.size == 40
+    # an odometry topic of the wrong type is an error even when odometry is optional
+    cfg = Config(topics=TopicsConfig(odometry="/imu/data"))
+    with pytest.raises(LogReadError, match="odometry must be nav_msgs/Odometry"):
+        read_drive_log(with_odom, cfg, require_odometry=False)
+
+
 def test_drive_command_type_restriction(tmp_path):
     bag = plain.write_plain_drive(tmp_path / "d", "mcap", stamped=False)
     with pytest.raises(LogReadError, match=r"carries geometry_msgs/Twist.*TwistStamped"):

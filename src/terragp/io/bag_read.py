@@ -605,7 +605,7 @@ def clouds_in_base_frame(log: DemonstrationLog, base_frame: str = "base_link"
 
 
 def read_drive_log(bag: str | Path, config: Config | None = None,
-                   terrain: str | None = None) -> DriveLog:
+                   terrain: str | None = None, require_odometry: bool = True) -> DriveLog:
     """Read a motion drive from a bag.
 
     Topics (``config.topics``): ``cmd`` (``geometry_msgs/Twist`` or ``TwistStamped``, per
@@ -622,6 +622,11 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
         Terrain label of the whole drive (``motion train --bag BAG:TERRAIN``); fills
         ``DriveLog.terrain`` for every command step. Without it, a bag written by
         :func:`~terragp.io.write_drive_log` gives back its per-step labels, if it had any.
+    require_odometry : bool
+        With ``False``, a bag without the ``odometry`` topic is read too (a drive to predict
+        needs only commands and IMU): its pose is then a single placeholder, the origin at the
+        first command. An odometry topic of the wrong type is an error either way.
+        ``meta["odometry"]`` says whether the pose was read.
 
     Raises
     ------
@@ -652,10 +657,14 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
     with open_bag(path) as reader:
         conns = _connections(reader, path, tp.cmd, accepted, "drive commands", "topics.cmd")
         conns += _connections(reader, path, tp.imu, IMU_TYPES, "IMU", "topics.imu")
-        conns += _connections(reader, path, tp.odometry, ODOMETRY_TYPES, "odometry",
-                              "topics.odometry")
+        has_odom = require_odometry or any(c.topic == tp.odometry for c in reader.connections)
         imu, odom = _ImuCollector(cfg), _PoseCollector(cfg)
-        _iterate(reader, path, {tp.cmd: on_cmd, tp.imu: imu, tp.odometry: odom}, conns)
+        handlers = {tp.cmd: on_cmd, tp.imu: imu}
+        if has_odom:
+            conns += _connections(reader, path, tp.odometry, ODOMETRY_TYPES, "odometry",
+                                  "topics.odometry")
+            handlers[tp.odometry] = odom
+        _iterate(reader, path, handlers, conns)
         recorded = _recorded_meta(reader, path)
 
     stamps = np.asarray(cmd_stamps, dtype=np.int64)
@@ -666,7 +675,11 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
     if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
         raise LogReadError(f"{path}: commands on {tp.cmd} hold NaN or infinite values")
     imu_series, imu_info = imu.series(path, tp.imu)
-    pose = odom.series(path, tp.odometry)
+    if has_odom:
+        pose = odom.series(path, tp.odometry)
+    else:  # placeholder: standing at the origin of odom at the first command
+        pose = PoseSeries(stamp_ns=stamps[:1], position=np.zeros((1, 3)),
+                          orientation=np.array([[0.0, 0.0, 0.0, 1.0]]))
     labels = None if terrain is None else np.full(stamps.size, str(terrain))
     recorded_terrain = recorded.get("terrain")
     if (labels is None and isinstance(recorded_terrain, list)
@@ -674,9 +687,9 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
         labels = np.asarray([str(x) for x in recorded_terrain])  # per-step labels of a terragp bag
     meta = _merge_meta(recorded, {
         "source": str(path), "flavour": _flavour_of(path),
-        "topics": {"cmd": tp.cmd, "imu": tp.imu, "odometry": tp.odometry},
+        "topics": {"cmd": tp.cmd, "imu": tp.imu, "odometry": tp.odometry if has_odom else None},
         "terrain": terrain, "recorded_track_width_m": recorded.get("track_width_m"),
-        **imu_info})
+        "odometry": bool(has_odom), **imu_info})
     return DriveLog(commands=CommandSeries(stamp_ns=stamps, linear_x=v, angular_z=w),
                     imu=imu_series, pose=pose, track_width_m=cfg.motion.track_width_m,
                     terrain=labels, meta=meta)
