@@ -4,8 +4,13 @@ import numpy as np
 import pytest
 
 from terragp.errors import InputError
-from terragp.logs import ImuSeries
-from terragp.motion.features import GapWarning, fft_features, vibration_windows
+from terragp.logs import ImuSeries, PoseSeries
+from terragp.motion.features import (
+    GapWarning,
+    fft_features,
+    speed_from_pose,
+    vibration_windows,
+)
 
 
 def _imu(n, rate=100.0, az=None):
@@ -65,3 +70,13 @@ def test_timestamps_backwards_and_gaps():
     with pytest.warns(GapWarning, match="gap"):
         w = vibration_windows(ImuSeries(t, imu.linear_acceleration, imu.angular_velocity))
     assert w.features.shape[0] == 2
+
+
+def test_speed_from_pose():
+    t = np.array([0, 10, 30], dtype=np.int64) * 10**8  # 0, 1, 3 s
+    pos = np.array([[0.0, 0.0, 5.0], [3.0, 4.0, 0.0], [3.0, 4.0, 0.0]])
+    st, v = speed_from_pose(PoseSeries(t, pos, np.tile([0.0, 0, 0, 1], (3, 1))))
+    np.testing.assert_array_equal(st, [5 * 10**8, 20 * 10**8])  # interval midpoints
+    np.testing.assert_allclose(v, [5.0, 0.0])  # planar: z is ignored
+    with pytest.raises(InputError, match="at least two poses"):
+        speed_from_pose(PoseSeries(t[:1], pos[:1], np.array([[0.0, 0, 0, 1]])))

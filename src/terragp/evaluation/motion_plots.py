@@ -9,6 +9,7 @@ import numpy as np
 __all__ = [
     "plot_classification",
     "plot_confusions",
+    "plot_predicted_path",
     "plot_trajectories",
     "plot_trajectory_ellipses",
     "plot_velocities",
@@ -50,6 +51,58 @@ def plot_trajectory_ellipses(path: str | Path, true_xy: np.ndarray, mean: np.nda
     ax.set_ylabel("y (m)")
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_predicted_path(path: str | Path, mean: np.ndarray, cov: np.ndarray,
+                        applied: np.ndarray, odom_xy: np.ndarray | None = None,
+                        title: str = "", max_ellipses: int = 30) -> Path:
+    """A prediction from a bag: the UKF mean path with 2-sigma position ellipses, the terrain
+    model applied at each step, and the bag's odometry path when there is one.
+
+    Parameters
+    ----------
+    path : str or Path
+        PNG to write.
+    mean : ndarray of shape (K, >= 2)
+        Predicted ``x, y, ...`` at each command stamp.
+    cov : ndarray of shape (K, >= 2, >= 2)
+        Their covariances (the top-left 2 x 2 block is the position).
+    applied : ndarray of shape (K - 1,) of str
+        Terrain model of the step that ends at row ``k + 1``.
+    odom_xy : ndarray of shape (K, 2), optional
+        Measured path (rows of NaN where unknown).
+    title : str
+    max_ellipses : int
+        At most about this many ellipses, evenly spaced.
+
+    Returns
+    -------
+    Path
+    """
+    plt = _plt()
+    mean = np.asarray(mean, dtype=float)
+    applied = np.asarray(applied).astype(str)
+    fig, ax = plt.subplots(figsize=(6.4, 5.4))
+    if odom_xy is not None and np.size(odom_xy):
+        ax.plot(odom_xy[:, 0], odom_xy[:, 1], "k-", lw=1.6, label="odometry (bag)")
+    ax.plot(mean[:, 0], mean[:, 1], "g-", lw=1.2, label="predicted (UKF mean)")
+    colours = plt.get_cmap("tab10")
+    for i, name in enumerate(sorted(set(applied.tolist()))):
+        m = np.flatnonzero(applied == name) + 1  # row k + 1 ends the step k
+        ax.plot(mean[m, 0], mean[m, 1], ".", ms=3, color=_COLORS.get(name, colours(i % 10)),
+                label=f"applied model: {name}")
+    every = max(1, mean.shape[0] // max(1, int(max_ellipses)))
+    for k in range(0, mean.shape[0], every):
+        e = _ellipse_xy(mean[k, :2], np.asarray(cov[k])[:2, :2])
+        ax.plot(e[:, 0], e[:, 1], "b-", lw=0.6, alpha=0.7)
+    ax.plot([], [], "b-", lw=0.6, label="2-sigma position ellipses")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set(xlabel="x (m)", ylabel="y (m)", title=title)
+    ax.legend(loc="best", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

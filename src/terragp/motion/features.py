@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terragp.errors import InputError
-from terragp.logs import ImuSeries
+from terragp.logs import ImuSeries, PoseSeries
 
 __all__ = [
     "DEFAULT_TAU_MPS",
@@ -25,6 +25,7 @@ __all__ = [
     "VibrationWindows",
     "check_stamps",
     "fft_features",
+    "speed_from_pose",
     "vibration_windows",
 ]
 
@@ -64,6 +65,37 @@ def fft_features(windows: np.ndarray, n_features: int = N_FEATURES) -> np.ndarra
         raise InputError("vibration window contains NaN or inf samples; drop or interpolate them first")
     mag = np.abs(np.fft.rfft(w2, axis=1))[:, :n_features]  # seed 001, eq. (11)
     return mag[0] if single else mag
+
+
+def speed_from_pose(pose: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
+    """Planar speed between consecutive poses, for the ``tau`` threshold of the windows.
+
+    Parameters
+    ----------
+    pose : PoseSeries
+        Measured poses (e.g. odometry), stamps strictly increasing.
+
+    Returns
+    -------
+    stamp_ns : ndarray of shape (T - 1,) of int64
+        Midpoints of the intervals between poses.
+    speed_mps : ndarray of shape (T - 1,)
+        ``|p_{k+1} - p_k| / dt`` in the x-y plane (m/s).
+
+    Raises
+    ------
+    InputError
+        Fewer than two poses, or stamps that do not increase strictly.
+    """
+    t = np.asarray(pose.stamp_ns, dtype=np.int64)
+    if t.size < 2:
+        raise InputError(f"a speed needs at least two poses, got {t.size}")
+    d = np.diff(t)
+    if np.any(d <= 0):
+        raise InputError("pose stamps must increase strictly to give a speed")
+    p = np.asarray(pose.position, dtype=float)[:, :2]
+    v = np.linalg.norm(np.diff(p, axis=0), axis=1) / (d * 1e-9)
+    return t[:-1] + d // 2, v
 
 
 def check_stamps(stamp_ns: np.ndarray, name: str, rate_hz: float | None = None,
