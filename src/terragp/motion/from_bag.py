@@ -14,7 +14,11 @@ cross-validated confusion the 2-step Bayes filter needs), and
 open loop from the commands).
 
 Model file: a ``terragp-model`` file of kind ``"motion"`` (:func:`terragp.io.save_model`).
-Arrays (no pickle; every GP through :func:`terragp.gp.serialize.estimator_to_state`):
+Arrays (no pickle): each terrain's
+:meth:`GPVelocityModel.to_state <terragp.motion.velocity.GPVelocityModel.to_state>` under
+``velocity__<terrain>__`` and the classifier's
+:meth:`GPTerrainClassifier.to_state <terragp.motion.terrain_classifier.GPTerrainClassifier.to_state>`
+under ``classifier__`` (every GP through :func:`terragp.gp.serialize.estimator_to_state`):
 
 * ``velocity__<terrain>__<v|omega>__<key>``: the two GP regressions of a terrain;
   ``velocity__<terrain>__{x_mean, x_scale, y_mean, y_scale, range_lo, range_hi, noise_var}``:
@@ -54,7 +58,7 @@ from typing import Any
 import numpy as np
 
 from terragp.config import Config
-from terragp.errors import InputError, LogReadError, ModelFileError, OutputExistsError
+from terragp.errors import InputError, ModelFileError, OutputExistsError
 from terragp.logs import DriveLog, PoseSeries
 from terragp.motion.features import DEFAULT_TAU_MPS, N_FEATURES, WINDOW
 
@@ -142,15 +146,6 @@ def parse_bag_terrain(spec: str) -> tuple[str, str]:
     if not sep or not bag:
         raise InputError(f"--bag {spec!r}: give BAG:TERRAIN, e.g. --bag grass_run.bag:grass")
     return bag, _check_terrain_name(terrain, f"--bag {spec!r}")
-
-
-def _speed_from_pose(pose: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
-    """Planar speed (m/s) between consecutive poses, stamped at the interval midpoints."""
-    t = np.asarray(pose.stamp_ns, dtype=np.int64)
-    p = np.asarray(pose.position, dtype=float)[:, :2]
-    dt = np.diff(t) * 1e-9
-    v = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
-    return t[:-1] + np.diff(t) // 2, v
 
 
 def _crop_to_pose(log: DriveLog, bag: str) -> DriveLog:
@@ -263,40 +258,12 @@ def simulate_drive_bags(out_dir: str | Path, seed: int = 0, quick: bool = True,
 
 # ------------------------------------------------------------------------------ train
 
-def _velocity_state(name: str, model) -> tuple[dict[str, np.ndarray], dict]:
-    from terragp.gp.serialize import estimator_to_state
-
-    arrays: dict[str, np.ndarray] = {}
-    meta: dict[str, Any] = {"n_train": int(model.n_train_), "n_max": model.n_max,
-                            "n_hyper": model.n_hyper, "maxiter": model.maxiter,
-                            "range_margin": float(model.range_.margin), "gp": {}}
-    pre = f"velocity__{name}__"
-    for out, reg in zip(_OUTS, model.models_):
-        a, m = estimator_to_state(reg)
-        arrays.update({f"{pre}{out}__{k}": v for k, v in a.items()})
-        meta["gp"][out] = m
-    arrays.update({f"{pre}x_mean": model.x_scaler_.mean, f"{pre}x_scale": model.x_scaler_.scale,
-                   f"{pre}y_mean": model.y_scaler_.mean, f"{pre}y_scale": model.y_scaler_.scale,
-                   f"{pre}range_lo": model.range_.lo, f"{pre}range_hi": model.range_.hi,
-                   f"{pre}noise_var": np.asarray(model.noise_var_, dtype=float)})
-    return arrays, meta
+def _prefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {f"{prefix}{k}": v for k, v in arrays.items()}
 
 
-def _classifier_state(clf) -> tuple[dict[str, np.ndarray], dict]:
-    from terragp.gp.serialize import estimator_to_state
-
-    a, m = estimator_to_state(clf.model_)
-    arrays = {f"classifier__gp__{k}": v for k, v in a.items()}
-    arrays.update({"classifier__classes": np.asarray(clf.classes_).astype(str),
-                   "classifier__mu": clf.mu_, "classifier__sd": clf.sd_,
-                   "classifier__prior": clf.prior_, "classifier__transition": clf.transition_})
-    if clf.confusion_ is not None:
-        arrays["classifier__confusion"] = np.asarray(clf.confusion_, dtype=float)
-    meta = {"gp": m, "n_max": clf.n_max, "n_hyper": clf.n_hyper, "maxiter": clf.maxiter,
-            "cv_folds": clf.cv_folds, "p_stay": clf.p_stay, "proba_method": clf.proba_method,
-            "kernel": str(clf.kernel_fitted_),
-            "features": "log(|rfft(a_z)|[:64] + 1e-3), standardised by classifier__mu/sd"}
-    return arrays, meta
+def _unprefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
 def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
@@ -357,7 +324,7 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
     """
     from terragp.io import hash_training_data, read_drive_log, save_model
     from terragp.motion._optim import limit_blas_threads
-    from terragp.motion.features import vibration_windows
+    from terragp.motion.features import speed_from_pose, vibration_windows
     from terragp.motion.terrain_classifier import GPTerrainClassifier
     from terragp.motion.velocity import drive_dataset, fit_terrain_models
 
@@ -388,7 +355,7 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
             ds = drive_dataset(log)
         except InputError as err:
             raise InputError(f"{bag} ({terrain}): no usable samples: {err}") from err
-        st, sp = _speed_from_pose(log.pose)
+        st, sp = speed_from_pose(log.pose)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # gaps are counted, not fatal
             try:
@@ -429,11 +396,10 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
     arrays: dict[str, np.ndarray] = {}
     vel_meta = {}
     for t in terrains:
-        a, m = _velocity_state(t, models[t])
-        arrays.update(a)
-        vel_meta[t] = m
-    a, clf_meta = _classifier_state(gpc)
-    arrays.update(a)
+        a, vel_meta[t] = models[t].to_state()
+        arrays.update(_prefixed(f"velocity__{t}__", a))
+    a, clf_meta = gpc.to_state()
+    arrays.update(_prefixed("classifier__", a))
     meta = {"schema": _MODEL_SCHEMA, "terrains": terrains, "velocity": vel_meta,
             "classifier": clf_meta, "seed": int(seed), "training": per_bag}
     feature_spec = {
@@ -459,49 +425,6 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
 
 # ------------------------------------------------------------------------------ load
 
-def _rebuild_velocity(name: str, arrays: dict, meta: dict):
-    from terragp.gp.serialize import estimator_from_state
-    from terragp.motion.velocity import GPVelocityModel, _PredictionCache, _RangeCheck, _Scaler
-
-    pre = f"velocity__{name}__"
-    m = GPVelocityModel(name, n_max=int(meta["n_max"]), n_hyper=int(meta["n_hyper"]),
-                        maxiter=int(meta["maxiter"]))
-    m.x_scaler_ = _Scaler(np.asarray(arrays[f"{pre}x_mean"]), np.asarray(arrays[f"{pre}x_scale"]))
-    m.y_scaler_ = _Scaler(np.asarray(arrays[f"{pre}y_mean"]), np.asarray(arrays[f"{pre}y_scale"]))
-    m.range_ = _RangeCheck(np.asarray(arrays[f"{pre}range_lo"]),
-                           np.asarray(arrays[f"{pre}range_hi"]), float(meta["range_margin"]))
-    m.models_ = []
-    for out in _OUTS:
-        p = f"{pre}{out}__"
-        state = {k[len(p):]: v for k, v in arrays.items() if k.startswith(p)}
-        m.models_.append(estimator_from_state(state, meta["gp"][out]))
-    m._cache = [_PredictionCache(r) for r in m.models_]
-    m.noise_var_ = np.asarray(arrays[f"{pre}noise_var"], dtype=float)
-    m.n_train_ = int(meta["n_train"])
-    return m
-
-
-def _rebuild_classifier(arrays: dict, meta: dict):
-    from terragp.gp.serialize import estimator_from_state
-    from terragp.motion.terrain_classifier import GPTerrainClassifier
-
-    clf = GPTerrainClassifier(n_max=int(meta["n_max"]), n_hyper=int(meta["n_hyper"]),
-                              maxiter=int(meta["maxiter"]), cv_folds=int(meta["cv_folds"]),
-                              p_stay=float(meta["p_stay"]), proba_method=meta["proba_method"])
-    p = "classifier__gp__"
-    clf.model_ = estimator_from_state({k[len(p):]: v for k, v in arrays.items()
-                                       if k.startswith(p)}, meta["gp"])
-    clf.kernel_fitted_ = clf.model_.kernel_
-    clf.classes_ = np.asarray(arrays["classifier__classes"]).astype(str)
-    clf.mu_ = np.asarray(arrays["classifier__mu"], dtype=float)
-    clf.sd_ = np.asarray(arrays["classifier__sd"], dtype=float)
-    clf.prior_ = np.asarray(arrays["classifier__prior"], dtype=float)
-    clf.transition_ = np.asarray(arrays["classifier__transition"], dtype=float)
-    conf = arrays.get("classifier__confusion")
-    clf.confusion_ = None if conf is None else np.asarray(conf, dtype=float)
-    return clf
-
-
 def load_motion_model(path: str | Path) -> MotionModel:
     """Read a model file written by :func:`train_motion_from_bags` (no pickle).
 
@@ -513,6 +436,8 @@ def load_motion_model(path: str | Path) -> MotionModel:
         model is needed here").
     """
     from terragp.io import load_model, read_model_header
+    from terragp.motion.terrain_classifier import GPTerrainClassifier
+    from terragp.motion.velocity import GPVelocityModel
 
     p = Path(path)
     arrays, meta = load_model(p, expected_kind=MODEL_KIND)
@@ -523,9 +448,11 @@ def load_motion_model(path: str | Path) -> MotionModel:
             "it with `terragp motion train --bag BAG:TERRAIN ... --out MODEL`")
     spec = header.get("feature_spec", {})
     try:
-        velocity = {t: _rebuild_velocity(t, arrays, meta["velocity"][t])
+        velocity = {t: GPVelocityModel.from_state(_unprefixed(f"velocity__{t}__", arrays),
+                                                  meta["velocity"][t], name=t)
                     for t in meta["terrains"]}
-        clf = _rebuild_classifier(arrays, meta["classifier"])
+        clf = GPTerrainClassifier.from_state(_unprefixed("classifier__", arrays),
+                                             meta["classifier"])
         track = float(spec["track_width_m"])
         tau = float(spec["tau_mps"])
     except (KeyError, TypeError, ValueError) as err:
@@ -535,110 +462,9 @@ def load_motion_model(path: str | Path) -> MotionModel:
 
 # ------------------------------------------------------------------------------ predict
 
-def _read_without_odometry(bag: str | Path, cfg: Config) -> DriveLog:
-    """Commands and IMU of a bag that has no odometry topic (adapter around the io readers).
-
-    The pose is a single placeholder (the origin, at the first command); ``meta["odometry"]``
-    is ``False``.
-    """
-    from terragp.io.bag_read import (
-        COMMAND_TYPES,
-        IMU_TYPES,
-        _check_monotonic,
-        _connections,
-        _flavour_of,
-        _ImuCollector,
-        _iterate,
-        _resolve_bag_path,
-        _stamp,
-        open_bag,
-    )
-    from terragp.logs import CommandSeries
-
-    path = _resolve_bag_path(bag)
-    tp = cfg.topics
-    if tp.imu is None:
-        raise LogReadError("a drive needs an IMU: set topics.imu to your sensor_msgs/Imu topic")
-    accepted = COMMAND_TYPES if cfg.motion.command_type == "auto" else (
-        f"geometry_msgs/msg/{cfg.motion.command_type}",)
-    st: list[int] = []
-    vv: list[float] = []
-    ww: list[float] = []
-
-    def on_cmd(msg: Any, t_ns: int) -> None:
-        twist = getattr(msg, "twist", None)
-        if twist is not None:
-            st.append(_stamp(msg.header, t_ns, cfg))
-        else:
-            twist = msg
-            st.append(t_ns)
-        vv.append(float(twist.linear.x))
-        ww.append(float(twist.angular.z))
-
-    with open_bag(path) as reader:
-        conns = _connections(reader, path, tp.cmd, accepted, "drive commands", "topics.cmd")
-        conns += _connections(reader, path, tp.imu, IMU_TYPES, "IMU", "topics.imu")
-        imu = _ImuCollector(cfg)
-        _iterate(reader, path, {tp.cmd: on_cmd, tp.imu: imu}, conns)
-    stamps = np.asarray(st, dtype=np.int64)
-    if stamps.size == 0:
-        raise LogReadError(f"{path}: topic {tp.cmd} holds no drive commands")
-    _check_monotonic(stamps, path, tp.cmd)
-    v, w = np.asarray(vv), np.asarray(ww)
-    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
-        raise LogReadError(f"{path}: commands on {tp.cmd} hold NaN or infinite values")
-    imu_series, info = imu.series(path, tp.imu)
-    pose = PoseSeries(stamps[:1], np.zeros((1, 3)), np.array([[0.0, 0.0, 0.0, 1.0]]))
-    return DriveLog(CommandSeries(stamps, v, w), imu_series, pose, cfg.motion.track_width_m,
-                    None, {"source": str(path), "flavour": _flavour_of(path), "odometry": False,
-                           **info})
-
-
-def _has_topic(bag: str | Path, topic: str) -> bool:
-    from terragp.io import open_bag
-
-    with open_bag(bag) as reader:
-        return any(c.topic == topic for c in reader.connections)
-
-
 def _quat_from_yaw(theta: np.ndarray) -> np.ndarray:
     z = np.zeros_like(theta)
     return np.column_stack([z, z, np.sin(0.5 * theta), np.cos(0.5 * theta)])
-
-
-def _ellipse(mean: np.ndarray, cov: np.ndarray, n_std: float = 2.0, n: int = 40) -> np.ndarray:
-    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
-    a = np.linspace(0.0, 2.0 * np.pi, n)
-    circle = np.stack([np.cos(a), np.sin(a)], axis=1)
-    return mean + n_std * (circle * np.sqrt(np.maximum(vals, 0.0))) @ vecs.T
-
-
-def _plot(path: Path, mean: np.ndarray, cov: np.ndarray, odom_xy: np.ndarray | None,
-          applied: np.ndarray, title: str) -> None:
-    from terragp.evaluation.motion_plots import _plt
-
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 5.4))
-    if odom_xy is not None and odom_xy.size:
-        ax.plot(odom_xy[:, 0], odom_xy[:, 1], "k-", lw=1.6, label="odometry (bag)")
-    ax.plot(mean[:, 0], mean[:, 1], "g-", lw=1.2, label="predicted (UKF mean)")
-    names = sorted(set(applied.tolist()))
-    colours = plt.get_cmap("tab10")
-    for i, name in enumerate(names):
-        m = np.flatnonzero(applied == name) + 1  # row k + 1 ends the step k
-        ax.plot(mean[m, 0], mean[m, 1], ".", ms=3, color=colours(i % 10),
-                label=f"applied model: {name}")
-    every = max(1, mean.shape[0] // 30)
-    for k in range(0, mean.shape[0], every):
-        e = _ellipse(mean[k, :2], cov[k, :2, :2])
-        ax.plot(e[:, 0], e[:, 1], "b-", lw=0.6, alpha=0.7)
-    ax.plot([], [], "b-", lw=0.6, label="2-sigma position ellipses")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set(xlabel="x (m)", ylabel="y (m)", title=title)
-    ax.legend(loc="best", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _write_csv(path: Path, stamps: np.ndarray, mean: np.ndarray, cov: np.ndarray,
@@ -713,6 +539,7 @@ def predict_motion_from_bag(bag: str | Path, model: str | Path | MotionModel,
         Fewer than 3 commands, an unknown ``initial_terrain``.
     """
     from terragp.evaluation import regression as R
+    from terragp.evaluation.motion_plots import plot_predicted_path
     from terragp.io import read_drive_log, write_path_bag
     from terragp.io.bag_write import _check_flavour
     from terragp.motion._optim import limit_blas_threads
@@ -728,8 +555,8 @@ def predict_motion_from_bag(bag: str | Path, model: str | Path | MotionModel,
         raise InputError(f"unknown terrain {initial_terrain!r}; the model knows "
                          f"{sorted(mm.velocity)}")
     t0 = time.perf_counter()
-    has_odom = _has_topic(bag, cfg.topics.odometry)
-    log = read_drive_log(bag, cfg) if has_odom else _read_without_odometry(bag, cfg)
+    log = read_drive_log(bag, cfg, require_odometry=False)
+    has_odom = bool(log.meta.get("odometry", True))
     read_s = time.perf_counter() - t0
     stamps = np.asarray(log.commands.stamp_ns, dtype=np.int64)
     if stamps.size < 3:
@@ -777,9 +604,9 @@ def predict_motion_from_bag(bag: str | Path, model: str | Path | MotionModel,
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     _write_csv(paths["csv"], stamps, mean, cov3, traj, odom_xyt)
-    _plot(paths["png"], mean, cov3, None if odom_xyt is None else odom_xyt[:, :2],
-          np.asarray(traj.applied).astype(str),
-          f"open-loop prediction from the commands ({', '.join(mm.terrains)})")
+    plot_predicted_path(paths["png"], mean, cov3, np.asarray(traj.applied).astype(str),
+                        None if odom_xyt is None else odom_xyt[:, :2],
+                        f"open-loop prediction from the commands ({', '.join(mm.terrains)})")
     frame = log.pose.frame_id if has_odom else "odom"
     poses = PoseSeries(stamps, np.column_stack([mean[:, 0], mean[:, 1], np.zeros(K)]),
                        _quat_from_yaw(mean[:, 2]), frame_id=frame)
