@@ -102,16 +102,16 @@ def test_quick_reproduction_end_to_end(tmp_path):
 
 
 def test_lml_guard_holds_the_length_scale_and_reports_it():
-    from terragp.evaluation.traversability_experiment import _select_lml
+    from terragp.terrain.selection import select_lml
 
     ps = _synthetic()
     sel = np.arange(0, 300, 3)
     cfg = ExperimentConfig(lml_maxiter=5, lml_theta4_floor=100.0)  # a floor far up
-    out = _select_lml("gpc_height", ps.heights, ps.y, sel, cfg, seed=0, guard=True)
+    out = select_lml("gpc_height", ps.heights, ps.y, sel, cfg, seed=0, guard=True)
     assert out["theta4_floor"] == pytest.approx(100.0 * out["median_sq_dist"])
     assert out["theta4"] >= out["theta4_floor"] * 0.999
     assert out["guard_active"] == (out["theta4"] <= 1.02 * out["theta4_floor"])
-    free = _select_lml("gpc_height", ps.heights, ps.y, sel, cfg, seed=0, guard=False)
+    free = select_lml("gpc_height", ps.heights, ps.y, sel, cfg, seed=0, guard=False)
     assert not free["guard_active"] and free["theta4_floor"] == 1e-6
 
 

@@ -96,10 +96,10 @@ def test_model_file_header_and_training_hash(simulated):
     assert head["training_data_sha256"] == tr["training_data_sha256"]
     # the hash is that of the training subsample: rebuild it with the pipeline's functions
     from terragp._rng import as_generator
-    from terragp.evaluation.traversability_experiment import _stratified_subsample
+    from terragp.terrain.selection import stratified_subsample
 
     ps = simulated["ps"]
-    idx = _stratified_subsample(np.arange(len(ps)), ps.y,
+    idx = stratified_subsample(np.arange(len(ps)), ps.y,
                                 300 if simulated["flavour"] == "mcap" else 2000, as_generator(0))
     assert hash_training_data(ps.heights[idx], ps.y[idx]) == tr["training_data_sha256"]
     if simulated["flavour"] == "mcap":

@@ -5,7 +5,11 @@ Protocol (Berczi et al. 2015, Sec. V): ``k = 10`` stratified folds; for fold ``i
 the validation fold by ROC AUC over a grid (as the paper did); for the GPCs the Laplace LML
 optimisation is run too, as the faster alternative, with a guard against the length-scale collapse
 (``theta4`` bounded below by a fraction of the median squared distance between training inputs,
-and the result flagged when the bound is active). Results are averaged over the 10 test folds;
+and the result flagged when the bound is active). The selection functions are those of
+:mod:`terragp.terrain.selection`, shared with the bag path; model files are written and read by
+:func:`terragp.terrain.model.save_traversability_model` and
+:func:`~terragp.terrain.model.load_traversability_model` (``terragp-model``, kind
+``"traversability"``), whichever path trained them. Results are averaged over the 10 test folds;
 curves pool the 10 test folds (every patch is tested once).
 
 Compute budget (2 cores): a GPC fit costs O(n^3), so each grid point is scored by a fit on a
@@ -16,8 +20,6 @@ training folds. Both sizes are in the report.
 
 from __future__ import annotations
 
-import contextlib
-import itertools
 import json
 import platform
 import sys
@@ -32,7 +34,7 @@ from sklearn.model_selection import StratifiedKFold
 from terragp._outdir import check_output_file, prepare_output_dir
 from terragp._progress import progress, stage
 from terragp._rng import as_generator
-from terragp.errors import InputError, ModelFileError
+from terragp.errors import InputError
 from terragp.evaluation.classification import (
     classification_summary,
     normalized_entropy,
@@ -40,11 +42,27 @@ from terragp.evaluation.classification import (
 from terragp.terrain.classifiers import (
     METHODS,
     REPRESENTATION,
-    HeuristicGestalt,
     TraversabilityClassifier,
     check_method,
 )
-from terragp.terrain.patches import PatchSet
+from terragp.terrain.labels import LabelConfig
+from terragp.terrain.model import (
+    TraversabilityModel,
+    load_traversability_model,
+    save_traversability_model,
+)
+from terragp.terrain.patches import PatchConfig, PatchSet
+from terragp.terrain.selection import (
+    DEFAULT_GPC_GRID,
+    DEFAULT_HEURISTIC_QUANTILES,
+    DEFAULT_SVM_GRID,
+    blas_threads,
+    check_selection,
+    select_grid,
+    select_hyperparameters,
+    select_lml,
+    stratified_subsample,
+)
 
 __all__ = [
     "ExperimentConfig",
@@ -52,7 +70,7 @@ __all__ = [
     "cross_validate",
     "draw_map",
     "evaluate_model",
-    "load_model",
+    "load_traversability_model",
     "reproduce_traversability",
     "simulate_log",
     "train_model",
@@ -98,12 +116,11 @@ class ExperimentConfig:
     methods: tuple[str, ...] = METHODS
     max_train: int | None = 3000
     n_select: int = 400
-    gpc_grid: dict = field(default_factory=lambda: {
-        "theta1": [0.3, 1.0, 3.0], "theta2": [0.01, 0.03, 0.1], "theta3": [3.0, 30.0, 300.0],
-        "theta4": [0.3, 1.0, 3.0]})
-    svm_grid: dict = field(default_factory=lambda: {
-        "C": [1.0, 10.0, 100.0], "gamma_factor": [0.3, 1.0, 3.0]})
-    heuristic_quantiles: tuple[float, ...] = (0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.99)
+    gpc_grid: dict = field(default_factory=lambda: {k: list(v)
+                                                    for k, v in DEFAULT_GPC_GRID.items()})
+    svm_grid: dict = field(default_factory=lambda: {k: list(v)
+                                                    for k, v in DEFAULT_SVM_GRID.items()})
+    heuristic_quantiles: tuple[float, ...] = DEFAULT_HEURISTIC_QUANTILES
     lml_folds: int = 10
     lml_maxiter: int = 20
     lml_theta4_floor: float = 0.25
@@ -123,110 +140,8 @@ class ExperimentConfig:
         return d
 
 
-def _blas_threads(n: int | None):
-    """Limit BLAS threads (``None``: leave as is). On the shared 2-core machine one thread made a
-    GPC fit at n = 2000 six times faster than two (a two-thread call waits for a free core)."""
-    if n is None:
-        return contextlib.nullcontext()
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=int(n), user_api="blas")
-
-
-def _stratified_subsample(idx: np.ndarray, y: np.ndarray, n: int | None,
-                          rng: np.random.Generator) -> np.ndarray:
-    if n is None or idx.size <= n:
-        return idx
-    out = []
-    for c in (0, 1):
-        ic = idx[y[idx] == c]
-        k = max(1, int(round(n * ic.size / idx.size)))
-        out.append(rng.choice(ic, size=min(k, ic.size), replace=False))
-    return np.sort(np.concatenate(out))
-
-
 def _auc(y: np.ndarray, p: np.ndarray) -> float:
     return float(roc_auc_score(y, p)) if np.unique(y).size == 2 else float("nan")
-
-
-def _grid(method: str, cfg: ExperimentConfig, X: np.ndarray) -> list[dict]:
-    if method.startswith("gpc"):
-        g = cfg.gpc_grid
-        return [dict(zip(("theta1", "theta2", "theta3", "theta4"), v))
-                for v in itertools.product(g["theta1"], g["theta2"], g["theta3"], g["theta4"])]
-    if method.startswith("svm"):
-        d = X.shape[1]
-        return [{"C": c, "gamma": gf / d}
-                for c, gf in itertools.product(cfg.svm_grid["C"], cfg.svm_grid["gamma_factor"])]
-    q = np.quantile(X, cfg.heuristic_quantiles, axis=0)  # (Q, 3)
-    return [{"slope_max_deg": float(a), "roughness_max_m": float(b), "step_max_m": float(c)}
-            for a, b, c in itertools.product(q[:, 0], q[:, 1], q[:, 2])]
-
-
-def _select_grid(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray, val: np.ndarray,
-                 cfg: ExperimentConfig, seed: int) -> tuple[dict, float]:
-    """Grid point with the best validation ROC AUC (seed 000, Sec. V)."""
-    grid = _grid(method, cfg, X[sel])
-    best, best_auc, best_acc = grid[0], -np.inf, -np.inf
-    if method == "heuristic_gestalt":
-        for params in grid:
-            h = HeuristicGestalt(**params)
-            p = h.predict_proba(X[val])[:, 1]
-            auc = _auc(y[val], p)
-            acc = float(np.mean((p > 0.5) == y[val]))
-            if auc > best_auc + 1e-12 or (abs(auc - best_auc) <= 1e-12 and acc > best_acc):
-                best, best_auc, best_acc = params, auc, acc
-        return best, best_auc
-    for params in grid:
-        if method.startswith("svm"):
-            from sklearn.pipeline import make_pipeline
-            from sklearn.preprocessing import StandardScaler
-            from sklearn.svm import SVC
-
-            # AUC needs only a ranking: the decision function ranks as the calibrated sigmoid does
-            svc = make_pipeline(StandardScaler(), SVC(C=params["C"], gamma=params["gamma"]))
-            svc.fit(X[sel], y[sel])
-            auc = _auc(y[val], svc.decision_function(X[val]))
-        else:
-            clf = TraversabilityClassifier(method, params, random_state=seed).fit(X[sel], y[sel])
-            auc = _auc(y[val], clf.predict_proba(X[val]))
-        if auc > best_auc:
-            best, best_auc = params, auc
-    return best, best_auc
-
-
-def _median_sq_dist(Xs: np.ndarray, rng: np.random.Generator, n: int = 400) -> float:
-    i = rng.choice(Xs.shape[0], size=min(n, Xs.shape[0]), replace=False)
-    A = Xs[i]
-    d2 = np.sum((A[:, None, :] - A[None, :, :]) ** 2, axis=-1)
-    return float(np.median(d2[np.triu_indices(len(i), 1)]))
-
-
-def _select_lml(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray, cfg: ExperimentConfig,
-                seed: int, guard: bool = True) -> dict:
-    """Maximise the Laplace LML over theta1..theta4 from the grid's centre; guard theta4."""
-    from terragp.terrain.classifiers import OriginScaler
-
-    g = cfg.gpc_grid
-    start = {k: float(np.exp(np.mean(np.log(g[k])))) for k in ("theta1", "theta2", "theta3", "theta4")}
-    scaler = OriginScaler(per_feature=REPRESENTATION[method] == "gestalt").fit(X[sel])
-    d2 = _median_sq_dist(scaler.transform(X[sel]), np.random.default_rng(seed))
-    floor = cfg.lml_theta4_floor * d2 if guard else 1e-6
-    bounds = {"theta1": (1e-2, 1e2), "theta2": (1e-4, 1e2), "theta3": (1e-3, 1e4),
-              "theta4": (floor, 1e4)}
-    params = dict(start, theta4=max(start["theta4"], 1.01 * floor), bounds=bounds,
-                  maxiter=cfg.lml_maxiter)
-    t0 = time.perf_counter()
-    clf = TraversabilityClassifier(method, params, lml=True, random_state=seed).fit(X[sel], y[sel])
-    out = dict(clf.fitted_params_)
-    out["lml_s"] = time.perf_counter() - t0
-    out["theta4_floor"] = floor
-    out["median_sq_dist"] = d2
-    out["guard_active"] = bool(guard and out["theta4"] <= 1.02 * floor)
-    out["lml"] = float(clf.estimator_.log_marginal_likelihood_value_)
-    return out
 
 
 def cross_validate(ps: PatchSet, cfg: ExperimentConfig | None = None, seed: int = 0,
@@ -240,7 +155,7 @@ def cross_validate(ps: PatchSet, cfg: ExperimentConfig | None = None, seed: int 
         times; ``lml[m]``: the LML selection on the first ``lml_folds`` folds.
     """
     cfg = cfg or ExperimentConfig()
-    with _blas_threads(cfg.blas_threads):
+    with blas_threads(cfg.blas_threads):
         return _cross_validate(ps, cfg, seed, show_progress)
 
 
@@ -261,12 +176,12 @@ def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progres
     for i in progress(range(K), desc="folds", total=K) if show_progress else range(K):
         test, val = folds[i], folds[(i + 1) % K]
         train = np.sort(np.concatenate([folds[j] for j in range(K) if j not in (i, (i + 1) % K)]))
-        fit_idx = _stratified_subsample(train, y, cfg.max_train, rng)
-        sel_idx = _stratified_subsample(train, y, cfg.n_select, rng)
+        fit_idx = stratified_subsample(train, y, cfg.max_train, rng)
+        sel_idx = stratified_subsample(train, y, cfg.n_select, rng)
         for m in cfg.methods:
             X = ps.features(REPRESENTATION[m])
             t0 = time.perf_counter()
-            params, val_auc = _select_grid(m, X, y, sel_idx, val, cfg, seed)
+            params, val_auc = select_grid(m, X, y, sel_idx, val, cfg, seed)
             select_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             clf = TraversabilityClassifier(m, params, random_state=seed).fit(X[fit_idx], y[fit_idx])
@@ -289,7 +204,7 @@ def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progres
             r["fold_id"] = np.concatenate([r["fold_id"], np.full(test.size, i)])
             if m in lml and i < cfg.lml_folds:
                 for guard in ((True, False) if i == 0 else (True,)):
-                    sel = _select_lml(m, X, y, sel_idx, cfg, seed, guard=guard)
+                    sel = select_lml(m, X, y, sel_idx, cfg, seed, guard=guard)
                     fixed = {k: sel[k] for k in ("theta1", "theta2", "theta3", "theta4")}
                     c2 = TraversabilityClassifier(m, fixed, random_state=seed).fit(X[fit_idx], y[fit_idx])
                     sel.update({"fold": i, "guard": guard,
@@ -403,117 +318,168 @@ def _patchset_summary(ps: PatchSet) -> dict:
     return d
 
 
-def _save_model(clf: TraversabilityClassifier, X: np.ndarray, y: np.ndarray, path: Path,
-                extra: dict) -> None:
-    meta = {"format": "terragp.traversability_model/1", "method": clf.method,
-            "params": clf.params, "fitted_params": clf.fitted_params_, **extra}
-    arrays = {"X_train": X, "y_train": y}
-    if clf.method.startswith("gpc"):
-        from terragp.gp.serialize import estimator_to_state
-
-        a, m = estimator_to_state(clf.estimator_)
-        arrays.update({f"gp__{k}": v for k, v in a.items()})
-        meta["gp_meta"] = m
-        meta["scale"] = clf.scaler_.scale_.tolist()
-    with open(path, "wb") as fh:
-        np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **arrays)
+def _load(model: str | Path | TraversabilityModel) -> TraversabilityModel:
+    return model if isinstance(model, TraversabilityModel) else load_traversability_model(model)
 
 
-def load_model(path: str | Path) -> tuple[TraversabilityClassifier, dict]:
-    """Read a model file written by :func:`train_model` (no pickle).
-
-    A GPC is rebuilt from its stored state; an SVM or the heuristic is refitted on the stored
-    training data with the stored hyperparameters (deterministic, a second or less).
-    """
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"model file {p} does not exist; train one with "
-                                "`terragp traversability train`")
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            arrays = {k: z[k] for k in z.files if k != "meta"}
-    except (KeyError, ValueError, OSError) as err:
-        raise ModelFileError(f"{p} is not a readable terragp traversability model: {err}") from err
-    if meta.get("format") != "terragp.traversability_model/1":
-        raise ModelFileError(f"{p} is not a terragp traversability model file")
-    clf = TraversabilityClassifier(meta["method"], meta["params"])
-    if clf.method.startswith("gpc"):
-        from terragp.gp.serialize import estimator_from_state
-        from terragp.terrain.classifiers import OriginScaler
-
-        gp = {k[4:]: v for k, v in arrays.items() if k.startswith("gp__")}
-        clf.estimator_ = estimator_from_state(gp, meta["gp_meta"])
-        clf.scaler_ = OriginScaler(per_feature=clf.representation == "gestalt",
-                                   scale_=np.asarray(meta["scale"]))
-        clf.fitted_params_ = meta["fitted_params"]
-    else:
-        clf.fit(arrays["X_train"], arrays["y_train"])
-    return clf, meta
+def _check_same_patches(tm: TraversabilityModel, ps: PatchSet, where: str) -> None:
+    """The patch set must be built as the model's training patches were."""
+    pc = ps.config.get("patch", {})
+    ours = (pc.get("n_cells"), pc.get("cell_size_m"), pc.get("height_reference"))
+    theirs = (tm.patch_config.n_cells, tm.patch_config.cell_size_m,
+              tm.patch_config.height_reference)
+    if pc and ours != theirs:
+        raise InputError(
+            f"{where} was built with {ours[0]} x {ours[0]} cells of {ours[1]} m "
+            f"(height_reference {ours[2]!r}), the model with {theirs[0]} x {theirs[0]} cells of "
+            f"{theirs[1]} m ({theirs[2]!r}); rebuild the patch set with the model's settings")
 
 
 def train_model(patches_path: str | Path, out_path: str | Path, method: str = "gpc_height",
                 params: dict | None = None, max_train: int | None = 2000, seed: int = 0,
-                force: bool = False, n_select: int = 400) -> dict:
-    """Train one method on a patch set and write the model (``.npz``, no pickle).
+                force: bool = False, n_select: int = 400, selection: str = "grid") -> dict:
+    """Train one method on a patch set and write the model file.
 
-    Without ``params`` the hyperparameters are chosen by the grid search on validation ROC AUC
-    (one stratified 90/10 split of the patch set), each grid point scored by a fit on
-    ``n_select`` patches.
+    The model file is a ``terragp-model`` of kind ``"traversability"``
+    (:func:`terragp.terrain.model.save_traversability_model`), the same as
+    :func:`terragp.terrain.from_bag.train_traversability_from_bag` writes: it maps a log or a bag.
+
+    Parameters
+    ----------
+    patches_path : str or Path
+        Patch set (``terragp traversability patches``).
+    out_path : str or Path
+        Model file to write (``.npz``, no pickle).
+    method : str
+        One of :data:`terragp.terrain.classifiers.METHODS`.
+    params : dict, optional
+        Fixed hyperparameters; skips the selection.
+    max_train : int or None
+        Stratified subsample the final model is fitted on (GPC cost is O(n^3)); None: all.
+    seed : int
+    force : bool
+        Overwrite ``out_path``.
+    n_select : int
+        Patches that score each grid point (or feed the LML optimisation).
+    selection : {"grid", "lml"}
+        Without ``params``: the grid search on validation ROC AUC of a stratified split, or
+        (GPC only) the Laplace-LML optimisation with the length-scale guard
+        (:func:`terragp.terrain.selection.select_hyperparameters`).
+
+    Returns
+    -------
+    dict
+        ``method``, ``params``, ``selection``, ``n_train``, ``train_s``, ``select_s``, ``path``,
+        ``training_data_sha256``.
+
+    Raises
+    ------
+    OutputExistsError
+        ``out_path`` exists and ``force`` is false (checked first).
     """
     check_method(method)
+    if params is None:
+        check_selection(method, selection)
+    if n_select < 20:
+        raise InputError(f"n_select={n_select} is too small to score a grid point; use >= 20")
     check_output_file(out_path, force)
     ps = PatchSet.load(patches_path)
     X, y = ps.features(REPRESENTATION[method]), ps.y
-    rng = as_generator(seed)
-    cfg = ExperimentConfig()
-    if n_select < 20:
-        raise InputError(f"n_select={n_select} is too small to score a grid point; use >= 20")
-    if params is None:
-        skf = StratifiedKFold(n_splits=10, shuffle=True, random_state=seed)
-        tr, val = next(iter(skf.split(np.zeros(y.size), y)))
-        sel = _stratified_subsample(tr, y, n_select, rng)
-        with _blas_threads(1):
-            params, _ = _select_grid(method, X, y, sel, val, cfg, seed)
-    idx = _stratified_subsample(np.arange(y.size), y, max_train, rng)
-    with _blas_threads(1):
+    with blas_threads(1):
         t0 = time.perf_counter()
-        clf = TraversabilityClassifier(method, params, random_state=seed).fit(X[idx], y[idx])
+        if params is None:
+            params, sel_info = select_hyperparameters(method, X, y, selection=selection,
+                                                      seed=int(seed), n_select=int(n_select))
+        else:
+            params, sel_info = dict(params), {"selection": "given"}
+        select_s = time.perf_counter() - t0
+        idx = stratified_subsample(np.arange(y.size), y, max_train, as_generator(int(seed)))
+        t0 = time.perf_counter()
+        clf = TraversabilityClassifier(method, params, random_state=int(seed)).fit(X[idx], y[idx])
         dt = time.perf_counter() - t0
-    _save_model(clf, X[idx], y[idx], Path(out_path),
-                {"patch_config": ps.config.get("patch", {}), "train_s": dt})
-    return {"method": method, "params": params, "n_train": int(idx.size), "train_s": dt,
-            "path": str(out_path)}
+    pcfg = PatchConfig(**ps.config.get("patch", {}))
+    lcfg = LabelConfig(**ps.config.get("label", {}))
+    training = {"source": "patch set", "patch_set": str(patches_path), "n_patches": len(ps),
+                "n_untraversable": int(ps.untraversable.sum()), "counts": ps.counts,
+                "log_source": ps.meta.get("log_source"), "train_s": dt}
+    _, sha = save_traversability_model(out_path, clf, X[idx], y[idx], patch_config=pcfg,
+                                       label_config=lcfg, selection=sel_info, seed=int(seed),
+                                       training=training, force=force)
+    return {"method": method, "params": params, "selection": sel_info.get("selection"),
+            "n_train": int(idx.size), "train_s": dt, "select_s": select_s,
+            "path": str(out_path), "training_data_sha256": sha}
 
 
-def evaluate_model(model_path: str | Path, patches_path: str | Path) -> dict:
-    """Score a trained model on a patch set (ROC AUC, AP, MR, median entropies)."""
-    clf, _ = load_model(model_path)
+def evaluate_model(model_path: str | Path | TraversabilityModel,
+                   patches_path: str | Path) -> dict:
+    """Score a trained model on a patch set (ROC AUC, AP, MR, median entropies).
+
+    Parameters
+    ----------
+    model_path : str, Path or TraversabilityModel
+        A traversability model file (trained on a patch set or a bag).
+    patches_path : str or Path
+        A patch set built with the model's patch settings.
+
+    Returns
+    -------
+    dict
+        :func:`terragp.evaluation.classification_summary` plus ``predict_s`` and ``method``.
+
+    Raises
+    ------
+    ModelFileError
+        Not a traversability model file.
+    InputError
+        The patch set's grid differs from the model's.
+    """
+    tm = _load(model_path)
     ps = PatchSet.load(patches_path)
+    _check_same_patches(tm, ps, str(patches_path))
     t0 = time.perf_counter()
-    p = clf.predict_proba(ps.features(clf.representation))
+    p = tm.predict_proba(ps.features(tm.representation))
     out = classification_summary(ps.y, p)
     out["predict_s"] = time.perf_counter() - t0
-    out["method"] = clf.method
+    out["method"] = tm.method
     return out
 
 
-def draw_map(model_path: str | Path, log_path: str | Path, out_png: str | Path,
-             spacing_m: float = 0.5, force: bool = False) -> dict:
-    """Draw the traversability map of a log's area with a trained model (PNG)."""
+def draw_map(model_path: str | Path | TraversabilityModel, log_path: str | Path,
+             out_png: str | Path, spacing_m: float = 0.5, force: bool = False) -> dict:
+    """Draw the traversability map of a log's area with a trained model (PNG).
+
+    Parameters
+    ----------
+    model_path : str, Path or TraversabilityModel
+        A traversability model file (trained on a patch set or a bag).
+    log_path : str or Path
+        Demonstration log (``.npz``, :func:`terragp.terrain.save_demonstration`).
+    out_png : str or Path
+    spacing_m : float
+        Map cell size (m).
+    force : bool
+        Overwrite ``out_png``.
+
+    Returns
+    -------
+    dict
+        ``path``, ``coverage`` (share of cells with a prediction), ``method``.
+    """
     from terragp.evaluation import plots
     from terragp.terrain.logfile import load_demonstration
     from terragp.terrain.maps import traversability_map
-    from terragp.terrain.patches import PatchConfig, global_points
+    from terragp.terrain.patches import global_points
 
+    if not spacing_m > 0:
+        raise InputError(f"spacing_m={spacing_m} must be > 0")
     check_output_file(out_png, force)
-    clf, meta = load_model(model_path)
+    tm = _load(model_path)
     log = load_demonstration(log_path)
-    pcfg = PatchConfig(**meta.get("patch_config", {}))
-    tmap = traversability_map(global_points(log), clf.predict_proba, clf.representation, pcfg,
-                              spacing_m=spacing_m)
-    plots.traversability_map_figure(tmap, log, out_png, title=f"{clf.method}")
-    return {"path": str(out_png), "coverage": tmap.coverage}
+    with blas_threads(1):
+        tmap = traversability_map(global_points(log), tm.predict_proba, tm.representation,
+                                  tm.patch_config, spacing_m=spacing_m)
+    plots.traversability_map_figure(tmap, log, out_png, title=f"{tm.method}")
+    return {"path": str(out_png), "coverage": tmap.coverage, "method": tm.method}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -716,7 +682,7 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, seed: int
         cv = cross_validate(ps, config, seed=seed)
     agg = _aggregate(cv)
     lml = _lml_summary(cv)
-    with stage("map", timings), _blas_threads(config.blas_threads):
+    with stage("map", timings), blas_threads(config.blas_threads):
         arena = arena_from_log(log)
         pts = global_points(log)
         params = _median_params(agg["gpc_height"]["params_per_fold"]) if "gpc_height" in agg else None
@@ -724,7 +690,7 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, seed: int
         if params is None:
             params = agg[map_method]["params_per_fold"][0]
         X = ps.features(REPRESENTATION[map_method])
-        idx = _stratified_subsample(np.arange(len(ps)), ps.y, config.max_train, as_generator(seed))
+        idx = stratified_subsample(np.arange(len(ps)), ps.y, config.max_train, as_generator(seed))
         clf = TraversabilityClassifier(map_method, params, random_state=seed).fit(X[idx], ps.y[idx])
         h = arena.half_extent_m if arena is not None else None
         extent = (-h, h, -h, h) if h else None

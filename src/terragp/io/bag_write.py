@@ -53,6 +53,8 @@ from terragp.io.ros_msgs import (
 from terragp.logs import DemonstrationLog, DriveLog, ImuSeries, PoseSeries
 
 __all__ = [
+    "check_flavour",
+    "check_target",
     "write_demonstration_log",
     "write_drive_log",
     "write_map_bag",
@@ -80,7 +82,17 @@ _JOY_RELEASE_NS = 100_000_000  # the button is released 0.1 s after each press
 
 # ------------------------------------------------------------------------------ the writer
 
-def _check_flavour(path: Path, flavour: str) -> None:
+def check_flavour(path: str | Path, flavour: str) -> None:
+    """Check that ``flavour`` is one of :data:`FLAVOURS` and that ``path``'s name fits it.
+
+    A ROS 1 bag's name must end in ``.bag``; a ROS 2 bag folder's name must not.
+
+    Raises
+    ------
+    ValueError
+        An unknown flavour or a name that does not fit it (the message says what to change).
+    """
+    path = Path(path)
     if flavour not in FLAVOURS:
         raise ValueError(f"flavour must be one of {', '.join(FLAVOURS)}, got {flavour!r}")
     if flavour == "ros1" and path.suffix != ".bag":
@@ -92,7 +104,16 @@ def _check_flavour(path: Path, flavour: str) -> None:
         )
 
 
-def _check_target(path: Path, force: bool) -> None:
+def check_target(path: str | Path, force: bool) -> None:
+    """Check that a bag may be written at ``path``: it must not exist unless ``force``.
+
+    Even with ``force`` a folder that is not a ROS 2 bag (no ``metadata.yaml``) is refused.
+
+    Raises
+    ------
+    OutputExistsError
+    """
+    path = Path(path)
     if not path.exists() and not path.is_symlink():
         return
     if not force:
@@ -104,13 +125,18 @@ def _check_target(path: Path, force: bool) -> None:
         )
 
 
+# the earlier private names, still imported elsewhere
+_check_flavour = check_flavour
+_check_target = check_target
+
+
 class _BagWriter:
     """Collect messages, then write them sorted by time into a bag, atomically."""
 
     def __init__(self, path: str | Path, flavour: str, force: bool, ts: Any) -> None:
         self.path = Path(path)
-        _check_flavour(self.path, flavour)
-        _check_target(self.path, force)
+        check_flavour(self.path, flavour)
+        check_target(self.path, force)
         self.flavour = flavour
         self.force = force
         self.ts = ts
@@ -170,7 +196,7 @@ class _BagWriter:
         try:
             staged = tmp / self.path.name
             self._write_into(staged)
-            _check_target(self.path, self.force)
+            check_target(self.path, self.force)
             if self.path.is_dir():
                 shutil.rmtree(self.path)
             elif self.path.exists() or self.path.is_symlink():

@@ -7,10 +7,12 @@ ROS 2 sqlite3 and MCAP); everything between is the seed-000 pipeline itself
 :func:`terragp.terrain.traversability_map`) with the grid and labelling settings of the
 configuration (``PatchConfig(**asdict(cfg.grid))``, ``LabelConfig(**asdict(cfg.labelling))``).
 
-Model files are ``terragp-model`` files of kind ``"traversability"``
-(:func:`terragp.io.save_model`): a GPC is stored through
-:func:`terragp.gp.serialize.estimator_to_state` (arrays ``gp__*``), an SVM or the heuristic as
-its hyperparameters and training data (refitted deterministically on load). Nothing is pickled.
+Model files are ``terragp-model`` files of kind ``"traversability"``, written and read by
+:func:`terragp.terrain.model.save_traversability_model` and
+:func:`~terragp.terrain.model.load_traversability_model`, the functions the patch-set path
+(``terragp traversability train --patches``) uses too: a model trained on a patch set maps a
+bag, and one trained on a bag maps a log. Hyperparameters are chosen by
+:func:`terragp.terrain.selection.select_hyperparameters`, as on a patch set. Nothing is pickled.
 
 Map outputs (``map_traversability_from_bag``), in ``out_dir``:
 
@@ -36,23 +38,28 @@ from __future__ import annotations
 import json
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from terragp.config import Config
-from terragp.errors import InputError, ModelFileError, OutputExistsError
-from terragp.terrain.classifiers import (
-    METHODS,
-    REPRESENTATION,
-    OriginScaler,
-    TraversabilityClassifier,
-    check_method,
-)
+from terragp.errors import InputError, OutputExistsError
+from terragp.terrain.classifiers import REPRESENTATION, TraversabilityClassifier, check_method
 from terragp.terrain.labels import LabelConfig
+from terragp.terrain.model import (
+    MODEL_KIND,
+    TraversabilityModel,
+    load_traversability_model,
+    save_traversability_model,
+)
 from terragp.terrain.patches import PatchConfig
+from terragp.terrain.selection import (
+    blas_threads,
+    check_selection,
+    select_hyperparameters,
+    stratified_subsample,
+)
 
 __all__ = [
     "MAP_OUTPUTS",
@@ -64,44 +71,8 @@ __all__ = [
     "train_traversability_from_bag",
 ]
 
-MODEL_KIND = "traversability"
 #: File names written into a map folder (the bag is ``map.bag`` for the ROS 1 flavour).
 MAP_OUTPUTS = ("map.png", "map.npz", "map")
-_MODEL_SCHEMA = "terragp.traversability_from_bag/1"
-
-
-@dataclass(frozen=True)
-class TraversabilityModel:
-    """A traversability model read from a model file.
-
-    Attributes
-    ----------
-    classifier : TraversabilityClassifier
-        Fitted; ``predict_proba(X)`` gives p(untraversable) (N,).
-    patch_config : PatchConfig
-        The patch the features were built with (a map must use the same).
-    label_config : LabelConfig
-        The labelling of the training demonstration (provenance).
-    header : dict
-        The model file's header (``feature_spec``, ``training_data_sha256``, versions, ...).
-    """
-
-    classifier: TraversabilityClassifier
-    patch_config: PatchConfig
-    label_config: LabelConfig
-    header: dict = field(default_factory=dict)
-
-    @property
-    def method(self) -> str:
-        return self.classifier.method
-
-    @property
-    def representation(self) -> str:
-        return self.classifier.representation
-
-    def predict_proba(self, X: np.ndarray) -> np.ndarray:
-        """p(untraversable) of features (N, D), (N,)."""
-        return self.classifier.predict_proba(X)
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -126,52 +97,6 @@ def _check_new_file(path: Path, force: bool) -> None:
     if path.exists() and not force:
         raise OutputExistsError(f"{path} already exists; pass --force (force=True) to overwrite "
                                 "it, or choose another path")
-
-
-def _select_params(method: str, X: np.ndarray, y: np.ndarray, selection: str, seed: int,
-                   n_select: int) -> tuple[dict, dict]:
-    """Hyperparameters as the pipeline chooses them: the grid search on validation ROC AUC of a
-    stratified 90/10 split (``train_model``), or for the GPCs the Laplace-LML optimisation with
-    the length-scale guard (``theta4 >= 0.25 x`` the median squared distance)."""
-    from sklearn.model_selection import StratifiedKFold
-
-    from terragp._rng import as_generator
-    from terragp.evaluation.traversability_experiment import (
-        ExperimentConfig,
-        _select_grid,
-        _select_lml,
-        _stratified_subsample,
-    )
-
-    cfg = ExperimentConfig()
-    n_min = int(min(np.sum(y == 0), np.sum(y == 1)))
-    if selection == "grid":
-        if n_min < 2:
-            raise InputError(
-                f"the grid search needs at least 2 patches of each class; the bag gives "
-                f"{int(np.sum(y == 1))} untraversable and {int(np.sum(y == 0))} traversable "
-                "(press the button more often, or pass params)")
-        n_splits = int(min(10, n_min))
-        skf = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=seed)
-        tr, val = next(iter(skf.split(np.zeros(y.size), y)))
-        sel = _stratified_subsample(tr, y, n_select, as_generator(seed))
-        params, val_auc = _select_grid(method, X, y, sel, val, cfg, seed)
-        return dict(params), {"selection": "grid search on validation ROC AUC",
-                              "validation_roc_auc": float(val_auc), "n_select": int(sel.size),
-                              "n_validation": int(val.size)}
-    if selection == "lml":
-        if not method.startswith("gpc"):
-            raise InputError(f"selection='lml' is for the GPC methods, not {method!r}; use "
-                             "selection='grid'")
-        sel = _stratified_subsample(np.arange(y.size), y, n_select, as_generator(seed))
-        out = _select_lml(method, X, y, sel, cfg, seed, guard=True)
-        params = {k: float(out[k]) for k in ("theta1", "theta2", "theta3", "theta4")}
-        return params, {"selection": "Laplace LML (L-BFGS-B), theta4 guarded",
-                        "theta4_floor": float(out["theta4_floor"]),
-                        "median_sq_dist": float(out["median_sq_dist"]),
-                        "guard_active": bool(out["guard_active"]), "lml": float(out["lml"]),
-                        "n_select": int(sel.size)}
-    raise InputError(f"unknown selection {selection!r}; expected 'grid' or 'lml'")
 
 
 # ------------------------------------------------------------------------------ simulate
@@ -214,13 +139,13 @@ def simulate_demonstration_bag(out_bag: str | Path, quick: bool = True, seed: in
         ``out_bag`` exists and ``force`` is false (checked before simulating).
     """
     from terragp.io import write_demonstration_log
-    from terragp.io.bag_write import _check_flavour, _check_target
+    from terragp.io.bag_write import check_flavour, check_target
     from terragp.sim import simulate_demonstration
 
     cfg = _config(config)
     path = Path(out_bag)
-    _check_flavour(path, flavour)
-    _check_target(path, force)
+    check_flavour(path, flavour)
+    check_target(path, force)
     t0 = time.perf_counter()
     log = simulate_demonstration(rng=int(seed), quick=quick, config=demonstration,
                                  arena_config=arena_config)
@@ -268,8 +193,10 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
         Fixed hyperparameters (GPC: ``theta1..theta4``; SVM: ``C``, ``gamma``; heuristic:
         ``slope_max_deg``, ``roughness_max_m``, ``step_max_m``); skips the selection.
     selection : {"grid", "lml"}
-        How hyperparameters are chosen without ``params``: ``"grid"``, the pipeline's grid
-        search on validation ROC AUC (``train_model``); ``"lml"`` (GPC only), the Laplace-LML
+        How hyperparameters are chosen without ``params``
+        (:func:`terragp.terrain.selection.select_hyperparameters`, as ``train_model`` on a patch
+        set): ``"grid"``, the pipeline's grid search on validation ROC AUC; ``"lml"`` (GPC
+        only), the Laplace-LML
         optimisation with the length-scale-collapse guard (``theta4`` bounded below by 0.25 x
         the median squared distance between training inputs).
     max_train : int or None
@@ -295,9 +222,7 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
         No labelled patch, or one class only (no button press gave a complete patch).
     """
     from terragp._rng import as_generator
-    from terragp.evaluation.traversability_experiment import _blas_threads, _stratified_subsample
-    from terragp.gp.serialize import estimator_to_state
-    from terragp.io import hash_training_data, read_demonstration_log, save_model
+    from terragp.io import read_demonstration_log
     from terragp.terrain.patches import build_patch_set
 
     check_method(method)
@@ -306,6 +231,8 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
     _check_new_file(out, force)
     if n_select < 20:
         raise InputError(f"n_select={n_select} is too small to score a grid point; use >= 20")
+    if params is None:
+        check_selection(method, selection)
     pcfg, lcfg = _patch_and_label_config(cfg)
     times: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -330,105 +257,37 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
             f"{ps.meta.get('presses_without_patches')}); a classifier needs both: check "
             "joy.button and labelling.ahead_*")
     X = ps.features(REPRESENTATION[method])
-    with _blas_threads(1):  # one BLAS thread, as the pipeline's fits (shared cores)
+    with blas_threads(1):  # one BLAS thread, as the pipeline's fits (shared cores)
         t0 = time.perf_counter()
         if params is None:
-            params, sel_info = _select_params(method, X, y, selection, int(seed), int(n_select))
+            params, sel_info = select_hyperparameters(method, X, y, selection=selection,
+                                                      seed=int(seed), n_select=int(n_select))
         else:
             params, sel_info = dict(params), {"selection": "given"}
         times["select_s"] = time.perf_counter() - t0
-        idx = _stratified_subsample(np.arange(y.size), y, max_train, as_generator(int(seed)))
+        idx = stratified_subsample(np.arange(y.size), y, max_train, as_generator(int(seed)))
         Xt, yt = X[idx], y[idx]
         t0 = time.perf_counter()
         clf = TraversabilityClassifier(method, params, random_state=int(seed)).fit(Xt, yt)
         times["train_s"] = time.perf_counter() - t0
 
-    arrays: dict[str, np.ndarray] = {}
-    meta: dict[str, Any] = {
-        "schema": _MODEL_SCHEMA, "method": method, "params": params,
-        "fitted_params": clf.fitted_params_, "selection": sel_info, "seed": int(seed),
-        "classes": {"0": "traversable", "1": "untraversable"}, "positive_class": 1,
-        "output": "p(untraversable) = predict_proba(X)",
-        "training": {"n_patches": len(ps), "n_untraversable": n_pos, "n_train": int(idx.size),
-                     "counts": ps.counts, "bag": str(bag),
-                     "bag_flavour": log.meta.get("flavour"),
-                     "presses": int(np.asarray(log.button_stamps_ns).size),
-                     "presses_without_patches": ps.meta.get("presses_without_patches", []),
-                     "skipped_presses": ps.meta.get("skipped_presses", [])},
-    }
-    if method.startswith("gpc"):
-        gp_arrays, gp_meta = estimator_to_state(clf.estimator_)
-        arrays.update({f"gp__{k}": v for k, v in gp_arrays.items()})
-        arrays["scale"] = np.asarray(clf.scaler_.scale_, dtype=float)
-        meta["gp"] = gp_meta
-        meta["scaling"] = ("x / scale (origin scaling, not centred: median ||x||^2 = 1 on the "
-                           "training set)")
-    else:  # refitted on load, deterministically, from these arrays and params
-        arrays["X_train"] = np.asarray(Xt, dtype=float)
-        arrays["y_train"] = np.asarray(yt, dtype=np.int64)
-    cloud_frame = log.clouds[0].frame_id if log.clouds else None
-    feature_spec = {
-        "representation": REPRESENTATION[method], "method": method,
-        "n_features": int(X.shape[1]),
-        "grid_cells": pcfg.n_cells, "cell_size_m": pcfg.cell_size_m,
-        "patch": pcfg.to_dict(), "label": lcfg.to_dict(),
-        "feature_order": ("cell heights, row-major: rows along the heading (rear to front), "
-                          "columns right to left" if REPRESENTATION[method] == "height"
-                          else "slope_deg, roughness_m, step_m"),
-        "frames": {"poses": log.odometry.frame_id, "robot": log.odometry.child_frame_id,
-                   "clouds": cloud_frame, "patch": "heading-aligned, gravity-aligned",
-                   "camera_extrinsic_source": log.meta.get("camera_extrinsic_source")},
-        "topics": asdict(cfg.topics), "joy_button": cfg.joy.button,
-    }
-    sha = hash_training_data(Xt, yt)
-    save_model(out, MODEL_KIND, arrays, meta, feature_spec=feature_spec,
-               training_data_sha256=sha, force=force)
+    training = {"source": "bag", "n_patches": len(ps), "n_untraversable": n_pos,
+                "counts": ps.counts, "bag": str(bag), "bag_flavour": log.meta.get("flavour"),
+                "presses": int(np.asarray(log.button_stamps_ns).size),
+                "presses_without_patches": ps.meta.get("presses_without_patches", []),
+                "skipped_presses": ps.meta.get("skipped_presses", [])}
+    frames = {"poses": log.odometry.frame_id, "robot": log.odometry.child_frame_id,
+              "clouds": log.clouds[0].frame_id if log.clouds else None,
+              "camera_extrinsic_source": log.meta.get("camera_extrinsic_source")}
+    _, sha = save_traversability_model(
+        out, clf, Xt, yt, patch_config=pcfg, label_config=lcfg, selection=sel_info,
+        seed=int(seed), training=training, frames=frames,
+        feature_spec_extra={"topics": asdict(cfg.topics), "joy_button": cfg.joy.button},
+        force=force)
     return {"model": str(out), "method": method, "params": params, "n_patches": len(ps),
             "n_untraversable": n_pos, "n_train": int(idx.size),
             "selection": sel_info.get("selection"), "counts": ps.counts,
             "training_data_sha256": sha, **times}
-
-
-# ------------------------------------------------------------------------------ load
-
-def load_traversability_model(path: str | Path) -> TraversabilityModel:
-    """Read a model file written by :func:`train_traversability_from_bag` (no pickle).
-
-    Raises
-    ------
-    ModelFileError
-        Not a model file, unknown format version, truncated or altered file, or a model of
-        another kind (a motion model: "... is a 'motion' model, but a 'traversability' model is
-        needed here").
-    """
-    from terragp.gp.serialize import estimator_from_state
-    from terragp.io import load_model, read_model_header
-
-    p = Path(path)
-    arrays, meta = load_model(p, expected_kind=MODEL_KIND)
-    header = read_model_header(p)
-    if meta.get("schema") != _MODEL_SCHEMA or meta.get("method") not in METHODS:
-        raise ModelFileError(
-            f"{p} is a traversability model of another layout (schema {meta.get('schema')!r}); "
-            "retrain it with `terragp traversability train --bag BAG --out MODEL`")
-    spec = header.get("feature_spec", {})
-    try:
-        pcfg = PatchConfig(**spec["patch"])
-        lcfg = LabelConfig(**spec["label"])
-        clf = TraversabilityClassifier(meta["method"], meta["params"],
-                                       random_state=int(meta.get("seed", 0)))
-        if clf.method.startswith("gpc"):
-            gp = {k[4:]: v for k, v in arrays.items() if k.startswith("gp__")}
-            clf.estimator_ = estimator_from_state(gp, meta["gp"])
-            clf.scaler_ = OriginScaler(per_feature=clf.representation == "gestalt",
-                                       scale_=np.asarray(arrays["scale"], dtype=float))
-            clf.fitted_params_ = dict(meta.get("fitted_params", {}))
-        else:
-            clf.fit(arrays["X_train"], arrays["y_train"])
-    except (KeyError, TypeError, ValueError) as err:
-        raise ModelFileError(f"{p}: the traversability model is incomplete ({err}); retrain "
-                             "it") from err
-    return TraversabilityModel(clf, pcfg, lcfg, header)
 
 
 # ------------------------------------------------------------------------------ map
@@ -524,9 +383,8 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
         The bag cannot be read as a demonstration.
     """
     from terragp.evaluation import plots
-    from terragp.evaluation.traversability_experiment import _blas_threads
     from terragp.io import read_demonstration_log, write_map_bag
-    from terragp.io.bag_write import _check_flavour
+    from terragp.io.bag_write import check_flavour
     from terragp.terrain.gravity import interpolate_poses
     from terragp.terrain.maps import traversability_map
     from terragp.terrain.patches import global_points
@@ -536,7 +394,7 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
         raise InputError(f"cell_m={cell_m} must be > 0")
     out = Path(out_dir)
     paths = _check_map_dir(out, flavour, force)
-    _check_flavour(paths["bag"], flavour)
+    check_flavour(paths["bag"], flavour)
     tm = model if isinstance(model, TraversabilityModel) else load_traversability_model(model)
     if tm.patch_config.height_reference != "support":
         raise InputError("this model was trained with grid.height_reference: pose; a map needs "
@@ -546,7 +404,7 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
     read_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     pts = global_points(log)
-    with _blas_threads(1):
+    with blas_threads(1):
         tmap = traversability_map(pts, tm.predict_proba, tm.representation, tm.patch_config,
                                   spacing_m=float(cell_m), extent=extent,
                                   heading_rad=float(heading_rad))

@@ -1,0 +1,276 @@
+"""Traversability model files: one save and one load function for every training path.
+
+A traversability model file is a ``terragp-model`` file (:mod:`terragp.io.model_files`) of kind
+``"traversability"``, whether it was trained on a patch set (``terragp traversability train
+--patches``) or on a bag (``train --bag``); either maps a log (``map --log``) or a bag
+(``map --bag``) and scores a patch set (``evaluate``).
+
+Layout (``meta["schema"] == "terragp.traversability/1"``):
+
+arrays
+    GPC: ``gp__*`` (:func:`terragp.gp.serialize.estimator_to_state`) and ``scale`` (the origin
+    scaling, ``x / scale``). SVM and heuristic: ``X_train`` (N, D) float64 and ``y_train`` (N,)
+    int64, refitted deterministically on load with the stored hyperparameters.
+meta
+    ``schema``, ``method``, ``params``, ``fitted_params``, ``selection`` (how the
+    hyperparameters were chosen), ``seed``, ``classes``, ``positive_class``, ``output``,
+    ``training`` (provenance: patch set or bag, counts), and for a GPC ``gp`` and ``scaling``.
+feature_spec
+    ``representation``, ``method``, ``n_features``, ``grid_cells``, ``cell_size_m``, ``patch``
+    (:class:`~terragp.terrain.patches.PatchConfig`), ``label``
+    (:class:`~terragp.terrain.labels.LabelConfig`), ``feature_order``, ``frames`` and whatever
+    the caller adds (topics of a bag, ...).
+training_data_sha256
+    :func:`terragp.io.hash_training_data` of the features and labels the model was fitted on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from terragp.errors import InputError, ModelFileError
+from terragp.terrain.classifiers import (
+    METHODS,
+    REPRESENTATION,
+    OriginScaler,
+    TraversabilityClassifier,
+)
+from terragp.terrain.labels import LabelConfig
+from terragp.terrain.patches import PatchConfig
+
+__all__ = [
+    "MODEL_KIND",
+    "MODEL_SCHEMA",
+    "TraversabilityModel",
+    "load_traversability_model",
+    "save_traversability_model",
+]
+
+MODEL_KIND = "traversability"
+MODEL_SCHEMA = "terragp.traversability/1"
+# the same layout, written by terrain.from_bag before the patch-set path shared it
+_SCHEMAS_READ = (MODEL_SCHEMA, "terragp.traversability_from_bag/1")
+
+
+@dataclass(frozen=True)
+class TraversabilityModel:
+    """A traversability model read from a model file.
+
+    Attributes
+    ----------
+    classifier : TraversabilityClassifier
+        Fitted; ``predict_proba(X)`` gives p(untraversable) (N,).
+    patch_config : PatchConfig
+        The patch the features were built with (a map or an evaluation must use the same).
+    label_config : LabelConfig
+        The labelling of the training demonstration (provenance).
+    header : dict
+        The model file's header (``feature_spec``, ``training_data_sha256``, ``meta``, ...).
+    """
+
+    classifier: TraversabilityClassifier
+    patch_config: PatchConfig
+    label_config: LabelConfig
+    header: dict = field(default_factory=dict)
+
+    @property
+    def method(self) -> str:
+        """The method name (``"gpc_height"``, ...)."""
+        return self.classifier.method
+
+    @property
+    def representation(self) -> str:
+        """``"height"`` or ``"gestalt"``."""
+        return self.classifier.representation
+
+    @property
+    def meta(self) -> dict:
+        """The model's ``meta`` (method, params, selection, training provenance, ...)."""
+        return dict(self.header.get("meta", {}))
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """p(untraversable) of features (N, D), (N,)."""
+        return self.classifier.predict_proba(X)
+
+
+def _feature_order(representation: str) -> str:
+    if representation == "height":
+        return ("cell heights, row-major: rows along the heading (rear to front), columns "
+                "right to left")
+    return "slope_deg, roughness_m, step_m"
+
+
+def save_traversability_model(path: str | Path, classifier: TraversabilityClassifier,
+                              X_train: np.ndarray, y_train: np.ndarray, *,
+                              patch_config: PatchConfig,
+                              label_config: LabelConfig | None = None,
+                              selection: Mapping[str, Any] | None = None, seed: int = 0,
+                              training: Mapping[str, Any] | None = None,
+                              frames: Mapping[str, Any] | None = None,
+                              feature_spec_extra: Mapping[str, Any] | None = None,
+                              force: bool = False) -> tuple[Path, str]:
+    """Save a fitted traversability classifier as a ``terragp-model`` file.
+
+    Goes through :func:`terragp.io.save_model` with ``kind="traversability"``, the feature
+    specification and the SHA-256 of the training data (layout in the module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+        Model file to write (``.npz``).
+    classifier : TraversabilityClassifier
+        Fitted on ``X_train``, ``y_train``.
+    X_train : ndarray (N, D)
+        The features the classifier was fitted on.
+    y_train : ndarray (N,)
+        Their labels, 1 = untraversable.
+    patch_config : PatchConfig
+        How the features were built.
+    label_config : LabelConfig, optional
+        How the training poses were labelled (default ``LabelConfig()``).
+    selection : mapping, optional
+        How the hyperparameters were chosen (:func:`terragp.terrain.selection.select_hyperparameters`'s
+        info); default ``{"selection": "given"}``.
+    seed : int
+        The classifier's ``random_state`` (used again when a refit is needed on load).
+    training : mapping, optional
+        Provenance (patch set or bag, counts); JSON values.
+    frames : mapping, optional
+        Frames of the data (poses, robot, clouds, ...); JSON values.
+    feature_spec_extra : mapping, optional
+        More feature-specification entries (topics of a bag, the joystick button, ...).
+    force : bool
+        Overwrite an existing file.
+
+    Returns
+    -------
+    path : Path
+    training_data_sha256 : str
+
+    Raises
+    ------
+    OutputExistsError
+        ``path`` exists and ``force`` is false.
+    InputError
+        The classifier is not fitted, or the training arrays do not match each other.
+    """
+    from terragp.io import hash_training_data, save_model
+
+    if classifier.estimator_ is None:
+        raise InputError(f"the {classifier.method} classifier is not trained; fit it first")
+    Xt = np.asarray(X_train, dtype=float)
+    yt = np.asarray(y_train).astype(np.int64)
+    if Xt.ndim != 2 or yt.shape != (Xt.shape[0],):
+        raise InputError(f"X_train (N, D) and y_train (N,) must match, got {Xt.shape} and "
+                         f"{yt.shape}")
+    method = classifier.method
+    rep = REPRESENTATION[method]
+    arrays: dict[str, np.ndarray] = {}
+    meta: dict[str, Any] = {
+        "schema": MODEL_SCHEMA, "method": method, "params": dict(classifier.params),
+        "fitted_params": dict(classifier.fitted_params_),
+        "selection": dict(selection) if selection else {"selection": "given"},
+        "seed": int(seed), "classes": {"0": "traversable", "1": "untraversable"},
+        "positive_class": 1, "output": "p(untraversable) = predict_proba(X)",
+        "training": dict(training or {}) | {"n_train": int(yt.size),
+                                            "n_train_untraversable": int(yt.sum())},
+    }
+    if method.startswith("gpc"):
+        from terragp.gp.serialize import estimator_to_state
+
+        gp_arrays, gp_meta = estimator_to_state(classifier.estimator_)
+        arrays.update({f"gp__{k}": v for k, v in gp_arrays.items()})
+        arrays["scale"] = np.asarray(classifier.scaler_.scale_, dtype=float)
+        meta["gp"] = gp_meta
+        meta["scaling"] = ("x / scale (origin scaling, not centred: median ||x||^2 = 1 on the "
+                           "training set)")
+    else:  # refitted on load, deterministically, from these arrays and params
+        arrays["X_train"] = Xt
+        arrays["y_train"] = yt
+    lcfg = label_config or LabelConfig()
+    spec: dict[str, Any] = {
+        "representation": rep, "method": method, "n_features": int(Xt.shape[1]),
+        "grid_cells": patch_config.n_cells, "cell_size_m": patch_config.cell_size_m,
+        "patch": patch_config.to_dict(), "label": lcfg.to_dict(),
+        "feature_order": _feature_order(rep),
+        "frames": {"patch": "heading-aligned, gravity-aligned"} | dict(frames or {}),
+    }
+    spec.update(dict(feature_spec_extra or {}))
+    sha = hash_training_data(Xt, yt)
+    p = save_model(path, MODEL_KIND, arrays, meta, feature_spec=spec,
+                   training_data_sha256=sha, force=force)
+    return p, sha
+
+
+def _older_format_hint(p: Path) -> str | None:
+    """A hint if ``p`` is a traversability model of terragp's earlier ad-hoc ``.npz`` layout."""
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            if "meta" in z.files and "terragp.traversability_model/1" in str(z["meta"]):
+                return (f"{p} is a traversability model of an older terragp layout (before the "
+                        "terragp-model format); retrain it with `terragp traversability train`")
+    except (OSError, ValueError, KeyError):
+        return None
+    return None
+
+
+def load_traversability_model(path: str | Path) -> TraversabilityModel:
+    """Read a traversability model file (no pickle; nothing in the file is executed).
+
+    Parameters
+    ----------
+    path : str or Path
+        Written by :func:`save_traversability_model` (``train --patches`` or ``train --bag``).
+
+    Returns
+    -------
+    TraversabilityModel
+        A GPC is rebuilt from its stored state; an SVM or the heuristic is refitted on the
+        stored training data with the stored hyperparameters (deterministic, a second or less).
+
+    Raises
+    ------
+    ModelFileError
+        Not a model file, unknown format version, truncated or altered file, or a model of
+        another kind (a motion model: "... is a 'motion' model, but a 'traversability' model is
+        needed here").
+    """
+    from terragp.gp.serialize import estimator_from_state
+    from terragp.io import load_model, read_model_header
+
+    p = Path(path)
+    try:
+        arrays, meta = load_model(p, expected_kind=MODEL_KIND)
+    except ModelFileError as err:
+        hint = _older_format_hint(p) if p.is_file() else None
+        if hint:
+            raise ModelFileError(hint) from err
+        raise
+    header = read_model_header(p)
+    if meta.get("schema") not in _SCHEMAS_READ or meta.get("method") not in METHODS:
+        raise ModelFileError(
+            f"{p} is a traversability model of another layout (schema {meta.get('schema')!r}, "
+            f"method {meta.get('method')!r}); retrain it with `terragp traversability train`")
+    spec = header.get("feature_spec", {})
+    try:
+        pcfg = PatchConfig(**spec["patch"])
+        lcfg = LabelConfig(**spec["label"])
+        clf = TraversabilityClassifier(meta["method"], meta["params"],
+                                       random_state=int(meta.get("seed", 0)))
+        if clf.method.startswith("gpc"):
+            gp = {k[4:]: v for k, v in arrays.items() if k.startswith("gp__")}
+            clf.estimator_ = estimator_from_state(gp, meta["gp"])
+            clf.scaler_ = OriginScaler(per_feature=clf.representation == "gestalt",
+                                       scale_=np.asarray(arrays["scale"], dtype=float))
+            clf.fitted_params_ = dict(meta.get("fitted_params", {}))
+        else:
+            clf.fit(arrays["X_train"], arrays["y_train"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise ModelFileError(f"{p}: the traversability model is incomplete ({err}); retrain "
+                             "it") from err
+    return TraversabilityModel(clf, pcfg, lcfg, header)
