@@ -220,6 +220,10 @@ def simulate_drive_bags(out_dir: str | Path, seed: int = 0, quick: bool = True,
     ------
     OutputExistsError
         A bag of these names exists and ``force`` is false (checked before simulating).
+    ValueError
+        An unknown ``flavour``.
+    InputError
+        Fewer than 10 command steps per training drive or 3 test positions.
     """
     from terragp._rng import as_generator
     from terragp.io import write_drive_log
@@ -241,6 +245,9 @@ def simulate_drive_bags(out_dir: str | Path, seed: int = 0, quick: bool = True,
         _check_flavour(p, flavour)
         _check_target(p, force)
     n = int(n_cases or (300 if quick else 1500))
+    if n < 10 or int(n_test_positions) < 3:
+        raise InputError(f"simulated drives need at least 10 command steps per training drive "
+                         f"and 3 test positions; got {n} and {n_test_positions}")
     seeds = as_generator(int(seed)).integers(2**31, size=8)  # as terragp motion reproduce
     t0 = time.perf_counter()
     train = simulate_training_drives(n, rng=int(seeds[0]))
