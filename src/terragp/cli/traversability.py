@@ -1,9 +1,12 @@
 """``terragp traversability``: seed 000's pipeline, whole or stage by stage.
 
-``reproduce`` runs everything on a simulated demonstration; the stages run on a user's own log:
-``simulate`` (a log ``.npz``), ``patches`` (the labelled patch set), ``train`` (a model file),
-``evaluate`` (scores on a patch set) and ``map`` (a PNG of the area). Each calls one library
-function of :mod:`terragp.evaluation.traversability_experiment`.
+``reproduce`` runs everything on a simulated demonstration; the stages run on a user's own log
+or bag: ``simulate`` (a log ``.npz``, or with ``--bag`` a ROS bag), ``patches`` (the labelled
+patch set), ``train`` (a model file, from a patch set or with ``--bag`` from a bag),
+``evaluate`` (scores on a patch set) and ``map`` (a PNG of a log's area, or with ``--bag`` a map
+folder: PNG, ``.npz`` and a map bag). Each calls one library function of
+:mod:`terragp.evaluation.traversability_experiment` or :mod:`terragp.terrain.from_bag`. Every
+model file is a ``terragp-model`` of kind ``traversability``, whichever path trained it.
 """
 
 from __future__ import annotations
@@ -11,12 +14,43 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
+
+from terragp.cli.config import add_bag_config_arguments, config_from_args
 
 __all__ = ["register"]
+
+_FLAVOURS = "{mcap,sqlite3,ros1}"
 
 
 def _print(d: dict) -> None:
     print(json.dumps(d, indent=2, default=str))
+
+
+def _bag_options_given(args: argparse.Namespace) -> list[str]:
+    """The bag-configuration options given on the command line (``--config``, ``--*-topic``, ...)."""
+    from terragp.cli.config import _BAG_FLAGS
+
+    given = ["--config"] if getattr(args, "config", None) is not None else []
+    given += [flag for flag, key, _, _ in _BAG_FLAGS
+              if getattr(args, f"cfg__{key.replace('.', '__')}", None) is not None]
+    return given
+
+
+def _only_with_bag(args: argparse.Namespace, other: str, extra: dict[str, object]) -> None:
+    """Refuse bag-only options when the command reads or writes ``other`` instead of a bag."""
+    given = _bag_options_given(args) + [flag for flag, value in extra.items() if value is not None]
+    if given:
+        verb, them = ("applies", "it") if len(given) == 1 else ("apply", "them")
+        raise ValueError(f"{', '.join(given)} {verb} to --bag only, not to {other}; drop {them} "
+                         "or use --bag")
+
+
+def _default_flavour(bag: str, flavour: str | None) -> str:
+    """``--flavour`` if given, else ``ros1`` for a name ending in ``.bag`` and ``mcap`` otherwise."""
+    if flavour is not None:
+        return flavour
+    return "ros1" if Path(bag).suffix == ".bag" else "mcap"
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -35,8 +69,16 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
+    if args.bag is not None:
+        from terragp.terrain.from_bag import simulate_demonstration_bag
+
+        _print(simulate_demonstration_bag(args.bag, quick=args.quick, seed=args.seed,
+                                          flavour=_default_flavour(args.bag, args.flavour),
+                                          force=args.force, config=config_from_args(args)))
+        return 0
     from terragp.evaluation.traversability_experiment import simulate_log
 
+    _only_with_bag(args, "--out (a log .npz)", {"--flavour": args.flavour})
     _print(simulate_log(args.out, quick=args.quick, seed=args.seed, force=args.force))
     return 0
 
@@ -49,10 +91,21 @@ def _patches(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.bag is not None:
+        from terragp.terrain.from_bag import train_traversability_from_bag
+
+        _print(train_traversability_from_bag(
+            args.bag, args.out, config=config_from_args(args), method=args.method,
+            seed=args.seed, force=args.force, selection=args.selection,
+            max_train=args.max_train, n_select=args.n_select,
+            show_progress=sys.stderr.isatty()))
+        return 0
     from terragp.evaluation.traversability_experiment import train_model
 
+    _only_with_bag(args, "--patches", {})
     _print(train_model(args.patches, args.out, method=args.method, max_train=args.max_train,
-                       seed=args.seed, force=args.force, n_select=args.n_select))
+                       seed=args.seed, force=args.force, n_select=args.n_select,
+                       selection=args.selection))
     return 0
 
 
@@ -64,9 +117,17 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _map(args: argparse.Namespace) -> int:
+    if args.bag is not None:
+        from terragp.terrain.from_bag import map_traversability_from_bag
+
+        _print(map_traversability_from_bag(
+            args.bag, args.model, args.out, config=config_from_args(args), force=args.force,
+            cell_m=args.cell_m, flavour=args.flavour or "mcap"))
+        return 0
     from terragp.evaluation.traversability_experiment import draw_map
 
-    _print(draw_map(args.model, args.log, args.out, spacing_m=args.spacing, force=args.force))
+    _only_with_bag(args, "--log", {"--flavour": args.flavour})
+    _print(draw_map(args.model, args.log, args.out, spacing_m=args.cell_m, force=args.force))
     return 0
 
 
@@ -89,11 +150,22 @@ def register(subparsers) -> None:
     r.add_argument("--force", action="store_true", help="overwrite an existing report")
     r.set_defaults(func=_reproduce)
 
-    s = sub.add_parser("simulate", help="simulate a demonstration log (.npz)")
-    s.add_argument("--out", required=True, help="log file to write (.npz)")
-    s.add_argument("--quick", action="store_true")
+    s = sub.add_parser(
+        "simulate", help="simulate a demonstration: a log (.npz) or a ROS bag",
+        description="Simulate a demonstration drive with stereo clouds, odometry, IMU and "
+        "button presses, and write it as a log (--out LOG.npz) or as a ROS bag (--bag OUT).")
+    where = s.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", metavar="LOG", help="log file to write (.npz)")
+    where.add_argument("--bag", metavar="OUT",
+                       help="bag to write: a ROS 2 folder (mcap, sqlite3) or NAME.bag (ros1)")
+    s.add_argument("--flavour", metavar=_FLAVOURS, default=None,
+                   help="bag flavour with --bag (default: ros1 for a name ending in .bag, "
+                   "else mcap)")
+    s.add_argument("--quick", action="store_true",
+                   help="a 20 m arena, a 45 m drive and 4 presses (seconds)")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--force", action="store_true")
+    s.add_argument("--force", action="store_true", help="replace an existing log or bag")
+    add_bag_config_arguments(s)
     s.set_defaults(func=_simulate)
 
     q = sub.add_parser("patches", help="build the labelled patch set of a log")
@@ -102,16 +174,28 @@ def register(subparsers) -> None:
     q.add_argument("--force", action="store_true")
     q.set_defaults(func=_patches)
 
-    t = sub.add_parser("train", help="train one method on a patch set")
-    t.add_argument("--patches", required=True)
-    t.add_argument("--out", required=True, help="model file to write (.npz, no pickle)")
+    t = sub.add_parser(
+        "train", help="train one method on a patch set or a demonstration bag",
+        description="Train one method on a patch set (--patches) or on a demonstration bag "
+        "(--bag: clouds, odometry, joystick) and write a terragp-model file of kind "
+        "traversability; either kind of training gives the same file format.")
+    src = t.add_mutually_exclusive_group(required=True)
+    src.add_argument("--patches", metavar="PATCHES", help="patch set (.npz)")
+    src.add_argument("--bag", metavar="BAG",
+                     help="demonstration bag: ROS 1 .bag or ROS 2 folder (sqlite3, MCAP)")
+    t.add_argument("--out", required=True, metavar="MODEL",
+                   help="model file to write (.npz, no pickle)")
     t.add_argument("--method", default="gpc_height", choices=list(METHODS))
     t.add_argument("--max-train", type=int, default=2000,
                    help="stratified subsample size for the fit (GPC cost grows as n^3)")
     t.add_argument("--n-select", type=int, default=400,
                    help="patches per fit when scoring a grid point of the hyperparameter search")
+    t.add_argument("--selection", choices=["grid", "lml"], default="grid",
+                   help="hyperparameters by grid search on validation ROC AUC (default), or "
+                   "(GPC only) by Laplace-LML optimisation with the length-scale guard")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--force", action="store_true")
+    t.add_argument("--force", action="store_true", help="overwrite an existing model file")
+    add_bag_config_arguments(t)
     t.set_defaults(func=_train)
 
     e = sub.add_parser("evaluate", help="score a model on a patch set")
@@ -119,10 +203,22 @@ def register(subparsers) -> None:
     e.add_argument("--patches", required=True)
     e.set_defaults(func=_evaluate)
 
-    m = sub.add_parser("map", help="draw the traversability map of a log's area")
-    m.add_argument("--model", required=True)
-    m.add_argument("--log", required=True)
-    m.add_argument("--out", required=True, help="PNG to write")
-    m.add_argument("--spacing", type=float, default=0.5, help="grid spacing (m)")
-    m.add_argument("--force", action="store_true")
+    m = sub.add_parser(
+        "map", help="the traversability map of a log's or a bag's area",
+        description="Map p(untraversable) and its normalized entropy over the area a log "
+        "(--log: --out is a PNG) or a bag (--bag: --out is a folder that gets map.png, map.npz "
+        "and a map bag with a nav_msgs/OccupancyGrid and a grid_map_msgs/GridMap) saw.")
+    m.add_argument("--model", required=True, metavar="MODEL",
+                   help="traversability model file (from train --patches or train --bag)")
+    src = m.add_mutually_exclusive_group(required=True)
+    src.add_argument("--log", metavar="LOG", help="demonstration log (.npz)")
+    src.add_argument("--bag", metavar="BAG", help="demonstration bag (ROS 1 or ROS 2)")
+    m.add_argument("--out", required=True,
+                   help="PNG to write (--log) or output folder (--bag)")
+    m.add_argument("--cell-m", "--spacing", dest="cell_m", type=float, default=0.5,
+                   metavar="M", help="map cell size in m (default 0.5)")
+    m.add_argument("--flavour", metavar=_FLAVOURS, default=None,
+                   help="flavour of the map bag with --bag (default mcap; ros1 writes map.bag)")
+    m.add_argument("--force", action="store_true", help="overwrite an existing map")
+    add_bag_config_arguments(m)
     m.set_defaults(func=_map)
