@@ -227,7 +227,7 @@ def simulate_drive_bags(out_dir: str | Path, seed: int = 0, quick: bool = True,
     """
     from terragp._rng import as_generator
     from terragp.io import write_drive_log
-    from terragp.io.bag_write import _check_flavour, _check_target
+    from terragp.io.bag_write import check_flavour, check_target
     from terragp.sim.drives import (
         DEFAULT_TERRAINS,
         simulate_test_drive,
@@ -242,8 +242,8 @@ def simulate_drive_bags(out_dir: str | Path, seed: int = 0, quick: bool = True,
     names = {t: out / f"train_{t}{suffix}" for t in DEFAULT_TERRAINS}
     test_path = out / f"test{suffix}"
     for p in [*names.values(), test_path]:
-        _check_flavour(p, flavour)
-        _check_target(p, force)
+        check_flavour(p, flavour)
+        check_target(p, force)
     n = int(n_cases or (300 if quick else 1500))
     if n < 10 or int(n_test_positions) < 3:
         raise InputError(f"simulated drives need at least 10 command steps per training drive "
@@ -548,7 +548,7 @@ def predict_motion_from_bag(bag: str | Path, model: str | Path | MotionModel,
     from terragp.evaluation import regression as R
     from terragp.evaluation.motion_plots import plot_predicted_path
     from terragp.io import read_drive_log, write_path_bag
-    from terragp.io.bag_write import _check_flavour
+    from terragp.io.bag_write import check_flavour
     from terragp.motion._optim import limit_blas_threads
     from terragp.motion.pipeline import run_dynamic
     from terragp.motion.velocity import VelocityDataset, yaw_from_quaternion
@@ -556,7 +556,7 @@ def predict_motion_from_bag(bag: str | Path, model: str | Path | MotionModel,
     cfg = _config(config)
     out = Path(out_dir)
     paths = _outputs(out, PREDICTION_OUTPUTS, flavour, force)
-    _check_flavour(paths["bag"], flavour)
+    check_flavour(paths["bag"], flavour)
     mm = model if isinstance(model, MotionModel) else load_motion_model(model)
     if initial_terrain is not None and initial_terrain not in mm.velocity:
         raise InputError(f"unknown terrain {initial_terrain!r}; the model knows "
