@@ -126,8 +126,6 @@ def check_target(path: str | Path, force: bool) -> None:
 
 
 # the earlier private names, still imported elsewhere
-_check_flavour = check_flavour
-_check_target = check_target
 
 
 class _BagWriter:
