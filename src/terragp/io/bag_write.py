@@ -125,8 +125,6 @@ def check_target(path: str | Path, force: bool) -> None:
         )
 
 
-# the earlier private names, still imported elsewhere
-
 
 class _BagWriter:
     """Collect messages, then write them sorted by time into a bag, atomically."""
