@@ -125,7 +125,6 @@ def check_target(path: str | Path, force: bool) -> None:
         )
 
 
-
 class _BagWriter:
     """Collect messages, then write them sorted by time into a bag, atomically."""
 
