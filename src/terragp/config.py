@@ -43,6 +43,7 @@ __all__ = [
     "config_to_dict",
     "override_config",
     "default_camera_extrinsic",
+    "as_config",
 ]
 
 
@@ -455,3 +456,13 @@ def dump_config(cfg: Config | None = None) -> str:
             yaml.safe_dump({name: section}, sort_keys=False, default_flow_style=False).rstrip()
         )
     return "\n".join(parts) + "\n"
+
+
+def as_config(config: Config | None) -> Config:
+    """``config`` itself, or the defaults for ``None``; a clear error for anything else."""
+    if config is None:
+        return Config()
+    if not isinstance(config, Config):
+        raise TypeError(f"config must be a terragp.config.Config (load_config(path)), got "
+                        f"{type(config).__name__}")
+    return config

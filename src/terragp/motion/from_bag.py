@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from terragp.config import Config
+from terragp.config import Config, as_config
 from terragp.errors import InputError, ModelFileError, OutputExistsError
 from terragp.logs import DriveLog, PoseSeries
 from terragp.motion.features import DEFAULT_TAU_MPS, N_FEATURES, WINDOW
@@ -116,15 +116,6 @@ class MotionModel:
 
 
 # ------------------------------------------------------------------------------ helpers
-
-def _config(config: Config | None) -> Config:
-    if config is None:
-        return Config()
-    if not isinstance(config, Config):
-        raise TypeError(f"config must be a terragp.config.Config (load_config(path)), got "
-                        f"{type(config).__name__}")
-    return config
-
 
 def _check_terrain_name(name: str, where: str) -> str:
     if not isinstance(name, str) or not _TERRAIN_NAME.match(name):
@@ -234,7 +225,7 @@ def simulate_drive_bags(out_dir: str | Path, seed: int = 0, quick: bool = True,
         simulate_training_drives,
     )
 
-    cfg = _config(config)
+    cfg = as_config(config)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise OutputExistsError(f"{out} exists and is not a folder; choose another --bag")
@@ -335,7 +326,7 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
     from terragp.motion.terrain_classifier import GPTerrainClassifier
     from terragp.motion.velocity import drive_dataset, fit_terrain_models
 
-    cfg = _config(config)
+    cfg = as_config(config)
     out = Path(out_model)
     if out.is_dir():
         raise OutputExistsError(f"{out} is a folder; give a model file name such as "
@@ -553,7 +544,7 @@ def predict_motion_from_bag(bag: str | Path, model: str | Path | MotionModel,
     from terragp.motion.pipeline import run_dynamic
     from terragp.motion.velocity import VelocityDataset, yaw_from_quaternion
 
-    cfg = _config(config)
+    cfg = as_config(config)
     out = Path(out_dir)
     paths = _outputs(out, PREDICTION_OUTPUTS, flavour, force)
     check_flavour(paths["bag"], flavour)

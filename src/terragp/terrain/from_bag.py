@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from terragp.config import Config
+from terragp.config import Config, as_config
 from terragp.errors import InputError, OutputExistsError
 from terragp.terrain.classifiers import REPRESENTATION, TraversabilityClassifier, check_method
 from terragp.terrain.labels import LabelConfig
@@ -76,15 +76,6 @@ MAP_OUTPUTS = ("map.png", "map.npz", "map")
 
 
 # ------------------------------------------------------------------------------ helpers
-
-def _config(config: Config | None) -> Config:
-    if config is None:
-        return Config()
-    if not isinstance(config, Config):
-        raise TypeError(f"config must be a terragp.config.Config (load_config(path)), got "
-                        f"{type(config).__name__}")
-    return config
-
 
 def _patch_and_label_config(cfg: Config) -> tuple[PatchConfig, LabelConfig]:
     return PatchConfig(**asdict(cfg.grid)), LabelConfig(**asdict(cfg.labelling))
@@ -142,7 +133,7 @@ def simulate_demonstration_bag(out_bag: str | Path, quick: bool = True, seed: in
     from terragp.io.bag_write import check_flavour, check_target
     from terragp.sim import simulate_demonstration
 
-    cfg = _config(config)
+    cfg = as_config(config)
     path = Path(out_bag)
     check_flavour(path, flavour)
     check_target(path, force)
@@ -226,7 +217,7 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
     from terragp.terrain.patches import build_patch_set
 
     check_method(method)
-    cfg = _config(config)
+    cfg = as_config(config)
     out = Path(out_model)
     _check_new_file(out, force)
     if n_select < 20:
@@ -389,7 +380,7 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
     from terragp.terrain.maps import traversability_map
     from terragp.terrain.patches import global_points
 
-    cfg = _config(config)
+    cfg = as_config(config)
     if not cell_m > 0:
         raise InputError(f"cell_m={cell_m} must be > 0")
     out = Path(out_dir)
