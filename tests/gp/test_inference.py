@@ -92,6 +92,18 @@ def test_gpr_lml_gradient_matches_finite_differences(rng, fd_gradient):
     lml, g = r.log_marginal_likelihood(theta, eval_gradient=True)
     np.testing.assert_allclose(g, fd_gradient(r.log_marginal_likelihood, theta),
                                rtol=1e-6, atol=1e-8)
+    # theta=None means the fitted hyperparameters
+    lml0, g0 = r.log_marginal_likelihood(eval_gradient=True)
+    assert lml0 == pytest.approx(r.log_marginal_likelihood_value_, rel=1e-12)
+    np.testing.assert_allclose(g0, g, rtol=1e-10)
+    fixed = GPRegressor(kernel=ConstantKernel(1.0) * SquaredExponential(0.7),
+                        mean=ConstantMean(0.2), noise_variance=0.05,
+                        noise_variance_bounds="fixed", optimizer=None).fit(X, y)
+    lml1, g1 = fixed.log_marginal_likelihood(eval_gradient=True)
+    th1 = np.concatenate([fixed.kernel_.theta, fixed.mean_.theta])
+    assert lml1 == pytest.approx(fixed.log_marginal_likelihood(th1), rel=1e-12)
+    np.testing.assert_allclose(g1, fd_gradient(fixed.log_marginal_likelihood, th1),
+                               rtol=1e-6, atol=1e-8)
 
 
 @pytest.mark.parametrize("likelihood", ["logistic", "probit"])

@@ -151,8 +151,7 @@ class GPRegressor(RegressorMixin, BaseEstimator):
         self._y_2d = y.ndim == 2
         Y = y[:, None] if y.ndim == 1 else y
         kernel0, mean0 = _check_kernel_mean(self.kernel, self.mean)
-        rng = as_generator(self.random_state if not isinstance(self.random_state, int)
-                           else self.random_state)
+        rng = as_generator(self.random_state)
         outputs = []
         for j in range(Y.shape[1]):
             yj = Y[:, j]
@@ -227,11 +226,10 @@ class GPRegressor(RegressorMixin, BaseEstimator):
         check_is_fitted(self, "outputs_")
         o = self.outputs_[0]
         if theta is None:
-            if eval_gradient:
-                theta, _ = self._theta0_bounds(o.kernel, o.mean)
-                theta[o.kernel.n_dims] = np.log(o.noise_variance) if self._noise_free() else 0
-            else:
+            if not eval_gradient:
                 return o.post.lml
+            noise = [np.log(o.noise_variance)] if self._noise_free() else []
+            theta = np.concatenate([o.kernel.theta, noise, o.mean.theta])
         y = self.y_train_ if self.y_train_.ndim == 1 else self.y_train_[:, 0]
         y = (y - o.y_shift) / o.y_scale
         lml, g = self._lml(np.asarray(theta, float), o.kernel, o.mean, self.X_train_, y,
