@@ -352,8 +352,9 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         kernel, mean = _check_kernel_mean(self.kernel, self.mean)
         rng = as_generator(self.random_state)
         state: dict = {}
+        a_shape = (X.shape[0], len(self.classes_)) if self._multiclass else (X.shape[0],)
         if (self.warm_start and hasattr(self, "posterior_")
-                and self.posterior_.a.shape[0] == X.shape[0]):
+                and self.posterior_.a.shape == a_shape):
             state["a"] = self.posterior_.a
         theta0 = np.concatenate([kernel.theta, mean.theta])
         bounds = np.vstack([kernel.bounds, mean.bounds])
