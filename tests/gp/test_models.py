@@ -162,3 +162,15 @@ def test_foreign_kernel_rejected(data):
     X, y = data
     with pytest.raises(TypeError, match="terragp.gp.kernels.Kernel"):
         GPClassifier(kernel=RBF()).fit(X, y)
+
+
+def test_warm_start_reuses_the_mode(rng):
+    X = rng.normal(size=(60, 2))
+    y = np.digitize(X[:, 0], [-0.5, 0.5])
+    clf = GPClassifier(optimizer=None, warm_start=True).fit(X, y)
+    cold_lml, cold_iters = clf.log_marginal_likelihood_value_, clf.n_newton_
+    clf.fit(X, y)
+    assert clf.n_newton_ < cold_iters
+    assert clf.log_marginal_likelihood_value_ == pytest.approx(cold_lml, rel=1e-10)
+    clf.fit(X, (X[:, 0] > 0).astype(int))  # binary now: the 3-class mode is not reused
+    assert clf.posterior_.a.shape == (60,)
