@@ -24,7 +24,7 @@ import json
 import platform
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -53,9 +53,7 @@ from terragp.terrain.model import (
 )
 from terragp.terrain.patches import PatchConfig, PatchSet
 from terragp.terrain.selection import (
-    DEFAULT_GPC_GRID,
-    DEFAULT_HEURISTIC_QUANTILES,
-    DEFAULT_SVM_GRID,
+    SelectionConfig,
     blas_threads,
     check_selection,
     select_grid,
@@ -85,8 +83,12 @@ PAPER = {  # what seed 000 reports, for the comparison in the report
 
 
 @dataclass(frozen=True)
-class ExperimentConfig:
+class ExperimentConfig(SelectionConfig):
     """Settings of the cross-validated comparison.
+
+    The hyperparameter-selection settings (``gpc_grid``, ``svm_grid``, ``heuristic_quantiles``,
+    ``lml_maxiter``, ``lml_theta4_floor``) are those of
+    :class:`terragp.terrain.selection.SelectionConfig`, which this extends.
 
     Attributes
     ----------
@@ -96,17 +98,8 @@ class ExperimentConfig:
         Stratified subsample of the training folds for every final fit (None: all).
     n_select : int
         Stratified subsample of the training folds that scores each grid point.
-    gpc_grid : dict
-        Values of ``theta1..theta4`` (on origin-scaled inputs, median ||x||^2 = 1).
-    svm_grid : dict
-        ``C`` and ``gamma_factor`` (gamma = factor / n_features on standardised inputs).
-    heuristic_quantiles : tuple of float
-        Candidate thresholds: these quantiles of each GESTALT statistic on the training folds.
     lml_folds : int
         Folds on which the LML selection is also run (0 to skip).
-    lml_maxiter : int
-    lml_theta4_floor : float
-        Guard: ``theta4 >= floor * median squared distance`` between training inputs.
     map_spacing_m : float
     blas_threads : int or None
         BLAS threads during the fits (None: the library default).
@@ -116,14 +109,7 @@ class ExperimentConfig:
     methods: tuple[str, ...] = METHODS
     max_train: int | None = 3000
     n_select: int = 400
-    gpc_grid: dict = field(default_factory=lambda: {k: list(v)
-                                                    for k, v in DEFAULT_GPC_GRID.items()})
-    svm_grid: dict = field(default_factory=lambda: {k: list(v)
-                                                    for k, v in DEFAULT_SVM_GRID.items()})
-    heuristic_quantiles: tuple[float, ...] = DEFAULT_HEURISTIC_QUANTILES
     lml_folds: int = 10
-    lml_maxiter: int = 20
-    lml_theta4_floor: float = 0.25
     map_spacing_m: float = 0.5
     blas_threads: int | None = 1
 
