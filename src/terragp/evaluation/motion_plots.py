@@ -35,6 +35,24 @@ def _ellipse_xy(mean: np.ndarray, cov: np.ndarray, n_std: float = 2.0, n: int = 
     return (vecs @ (n_std * np.sqrt(vals)[:, None] * circle)).T + mean
 
 
+def _draw_ellipses(ax, mean: np.ndarray, cov: np.ndarray, every: int, label: str) -> None:
+    """2-sigma position ellipses of every ``every``-th pose (blue), with one legend entry."""
+    for k in range(0, mean.shape[0], every):
+        e = _ellipse_xy(mean[k, :2], np.asarray(cov[k])[:2, :2])
+        ax.plot(e[:, 0], e[:, 1], "b-", lw=0.6, alpha=0.7)
+    ax.plot([], [], "b-", lw=0.6, label=label)
+
+
+def _save_plan_view(fig, ax, path: str | Path, title: str, legend_size: int = 8) -> Path:
+    """Finish an x-y plan view (equal axes, labels, legend) and write it as PNG."""
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set(xlabel="x (m)", ylabel="y (m)", title=title)
+    ax.legend(loc="best", fontsize=legend_size)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return Path(path)
+
+
 def plot_trajectory_ellipses(path: str | Path, true_xy: np.ndarray, mean: np.ndarray,
                              cov: np.ndarray, every: int = 5, title: str = "") -> Path:
     """Fig. 3: true (red) and predicted (green) trajectory with 2-sigma UKF error ellipses (blue)."""
@@ -42,19 +60,10 @@ def plot_trajectory_ellipses(path: str | Path, true_xy: np.ndarray, mean: np.nda
     fig, ax = plt.subplots(figsize=(6, 5))
     ax.plot(true_xy[:, 0], true_xy[:, 1], "r-", label="true")
     ax.plot(mean[:, 0], mean[:, 1], "g-", label="predicted (UKF mean)")
-    for k in range(0, mean.shape[0], every):
-        e = _ellipse_xy(mean[k, :2], cov[k, :2, :2])
-        ax.plot(e[:, 0], e[:, 1], "b-", lw=0.6, alpha=0.7)
-    ax.plot([], [], "b-", lw=0.6, label="2-sigma error ellipses")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _draw_ellipses(ax, mean, cov, every, "2-sigma error ellipses")
+    out = _save_plan_view(fig, ax, path, title)
     plt.close(fig)
-    return Path(path)
+    return out
 
 
 def plot_predicted_path(path: str | Path, mean: np.ndarray, cov: np.ndarray,
@@ -96,17 +105,10 @@ def plot_predicted_path(path: str | Path, mean: np.ndarray, cov: np.ndarray,
         ax.plot(mean[m, 0], mean[m, 1], ".", ms=3, color=_COLORS.get(name, colours(i % 10)),
                 label=f"applied model: {name}")
     every = max(1, mean.shape[0] // max(1, int(max_ellipses)))
-    for k in range(0, mean.shape[0], every):
-        e = _ellipse_xy(mean[k, :2], np.asarray(cov[k])[:2, :2])
-        ax.plot(e[:, 0], e[:, 1], "b-", lw=0.6, alpha=0.7)
-    ax.plot([], [], "b-", lw=0.6, label="2-sigma position ellipses")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set(xlabel="x (m)", ylabel="y (m)", title=title)
-    ax.legend(loc="best", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _draw_ellipses(ax, mean, cov, every, "2-sigma position ellipses")
+    out = _save_plan_view(fig, ax, path, title, legend_size=7)
     plt.close(fig)
-    return Path(path)
+    return out
 
 
 def plot_trajectories(path: str | Path, true_xy: np.ndarray, preds: dict[str, np.ndarray],
@@ -117,15 +119,9 @@ def plot_trajectories(path: str | Path, true_xy: np.ndarray, preds: dict[str, np
     ax.plot(true_xy[:, 0], true_xy[:, 1], "k-", lw=2.0, label="true")
     for name, xy in preds.items():
         ax.plot(xy[:, 0], xy[:, 1], "-", lw=1.0, label=name, color=_COLORS.get(name))
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    out = _save_plan_view(fig, ax, path, title)
     plt.close(fig)
-    return Path(path)
+    return out
 
 
 def plot_velocities(path: str | Path, true_vw: np.ndarray, preds: dict[str, tuple[np.ndarray, np.ndarray]],
