@@ -18,6 +18,23 @@ SEC = 10**9
 T0 = 1_700_000_000 * SEC  # a realistic wall-clock start
 
 
+def bag_name(flavour: str, stem: str = "demo") -> str:
+    """A bag path stem for ``flavour``: ROS 1 bags are files ending in ``.bag``."""
+    return f"{stem}.bag" if flavour == "ros1" else stem
+
+
+def read_messages(bag) -> dict[str, tuple[str, list]]:
+    """``{topic: (msgtype, [decoded messages])}`` of a bag, read with rosbags alone."""
+    from rosbags.highlevel import AnyReader
+
+    out: dict[str, tuple[str, list]] = {}
+    with AnyReader([Path(bag)]) as r:
+        for conn, _, raw in r.messages():
+            out.setdefault(conn.topic, (conn.msgtype, []))[1].append(
+                r.deserialize(raw, conn.msgtype))
+    return out
+
+
 def store(flavour: str):
     return get_typestore(Stores.ROS1_NOETIC if flavour == "ros1" else Stores.ROS2_HUMBLE)
 

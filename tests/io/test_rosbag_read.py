@@ -25,8 +25,7 @@ FLAVOURS = ["ros1", "sqlite3", "mcap"]
 CFG = Config(joy=JoyConfig(button=plain.DEMO_BUTTON))
 
 
-def bag_name(flavour: str, stem: str = "demo") -> str:
-    return f"{stem}.bag" if flavour == "ros1" else stem
+bag_name = plain.bag_name
 
 
 @pytest.fixture(scope="module", params=FLAVOURS)

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosbags.highlevel import AnyReader
 
 from terragp.config import Config
 from terragp.errors import InputError, LogReadError, ModelFileError, OutputExistsError
@@ -42,8 +41,7 @@ FLAVOURS = ["ros1", "sqlite3", "mcap"]
 SMALL = {"n_max": 60, "n_hyper": 40, "n_classifier": 90}  # tiny models: fast, not accurate
 
 
-def bag_name(flavour: str, stem: str) -> str:
-    return f"{stem}.bag" if flavour == "ros1" else stem
+bag_name = plain_drives.plain.bag_name
 
 
 def _rows(path: str | Path) -> list[dict[str, str]]:
@@ -51,13 +49,7 @@ def _rows(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def _messages(bag: Path) -> dict[str, tuple[str, list]]:
-    out: dict[str, tuple[str, list]] = {}
-    with AnyReader([bag]) as r:
-        for conn, _, raw in r.messages():
-            out.setdefault(conn.topic, (conn.msgtype, []))[1].append(
-                r.deserialize(raw, conn.msgtype))
-    return out
+_messages = plain_drives.plain.read_messages
 
 
 @pytest.fixture(scope="module", params=FLAVOURS)

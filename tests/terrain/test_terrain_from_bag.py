@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosbags.highlevel import AnyReader
 
 from terragp.config import Config
 from terragp.errors import InputError, LogReadError, ModelFileError, OutputExistsError
@@ -46,17 +45,10 @@ TINY = {"demonstration": DemonstrationConfig(path_length_m=15.0, n_presses=2),
 PARAMS = {"theta1": 0.5, "theta2": 0.3, "theta3": 3.0, "theta4": 0.3}
 
 
-def bag_name(flavour: str, stem: str) -> str:
-    return f"{stem}.bag" if flavour == "ros1" else stem
+bag_name = plain_demo.plain.bag_name
 
 
-def _messages(bag: Path) -> dict[str, tuple[str, list]]:
-    out: dict[str, tuple[str, list]] = {}
-    with AnyReader([bag]) as r:
-        for conn, _, raw in r.messages():
-            out.setdefault(conn.topic, (conn.msgtype, []))[1].append(
-                r.deserialize(raw, conn.msgtype))
-    return out
+_messages = plain_demo.plain.read_messages
 
 
 @pytest.fixture(scope="module", params=FLAVOURS)
