@@ -19,6 +19,8 @@ quadrature (``scipy.integrate.quad``, relative tolerance 1e-13) on |mu| <= 30 an
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.special import expit, log_expit, log_ndtr, ndtr
 
@@ -43,10 +45,17 @@ class Likelihood:
         return f"{type(self).__name__}()"
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """Read-only: the quadrature rules are cached and shared."""
+    a.flags.writeable = False
+    return a
+
+
+@lru_cache(maxsize=8)
 def _gauss_hermite(n: int) -> tuple[np.ndarray, np.ndarray]:
     x, w = np.polynomial.hermite.hermgauss(n)
     # int g(f) N(f|mu, s^2) df = sum_i w_i/sqrt(pi) g(mu + sqrt(2) s x_i)
-    return np.sqrt(2.0) * x, w / np.sqrt(np.pi)
+    return _frozen(np.sqrt(2.0) * x), _frozen(w / np.sqrt(np.pi))
 
 
 class Logistic(Likelihood):
@@ -109,9 +118,10 @@ def _logistic_normal_integral(mu: np.ndarray, var: np.ndarray, n: int = 64) -> n
     return np.clip(out, 0.0, 1.0)
 
 
+@lru_cache(maxsize=8)
 def _legendre_half_line(n: int, upper: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
     x, w = np.polynomial.legendre.leggauss(n)
-    return 0.5 * (x + 1.0) * upper, 0.5 * upper * w
+    return _frozen(0.5 * (x + 1.0) * upper), _frozen(0.5 * upper * w)
 
 
 class Probit(Likelihood):
