@@ -1,12 +1,13 @@
 """The simulated reproduction (evaluation.motion_reproduce) end to end on a tiny problem, and the
-real-data protocols (evaluation.motion_protocol) and their errors."""
+real-data protocols (evaluation.borealtc_protocol, drive_protocol) and their errors."""
 
 import json
 
 import pytest
 
 from terragp.errors import LogReadError, OutputExistsError
-from terragp.evaluation.motion_protocol import evaluate_borealtc, evaluate_drive
+from terragp.evaluation.borealtc_protocol import evaluate_borealtc
+from terragp.evaluation.drive_protocol import evaluate_drive
 from terragp.evaluation.motion_reproduce import reproduce_motion
 
 MODEL_KEYS = {"mse_v", "smse_v", "mse_omega", "smse_omega", "msde_10"}

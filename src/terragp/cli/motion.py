@@ -5,9 +5,9 @@ Subcommands, each a shell over one library function:
 * ``reproduce``: the simulated experiment
   (:func:`terragp.evaluation.motion_reproduce.reproduce_motion`).
 * ``evaluate-borealtc DIR``: terrain classification on BorealTC
-  (:func:`terragp.evaluation.motion_protocol.evaluate_borealtc`).
+  (:func:`terragp.evaluation.borealtc_protocol.evaluate_borealtc`).
 * ``evaluate-drive DIR``: velocity models and trajectories on DRIVE
-  (:func:`terragp.evaluation.motion_protocol.evaluate_drive`).
+  (:func:`terragp.evaluation.drive_protocol.evaluate_drive`).
 * ``simulate --out FILE.npz``: the simulated test drive
   (:func:`terragp.sim.drives.simulate_to_file`); ``simulate --bag OUT_DIR``: the training drives
   and the test drive as bags (:func:`terragp.sim.drive_bags.simulate_drive_bags`), printing the
@@ -95,7 +95,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _borealtc(args: argparse.Namespace) -> int:
-    from terragp.evaluation.motion_protocol import evaluate_borealtc
+    from terragp.evaluation.borealtc_protocol import evaluate_borealtc
 
     out = args.out or "motion_borealtc"
     m = evaluate_borealtc(args.data_dir, out, force=args.force, random_state=args.seed,
@@ -105,7 +105,7 @@ def _borealtc(args: argparse.Namespace) -> int:
 
 
 def _drive(args: argparse.Namespace) -> int:
-    from terragp.evaluation.motion_protocol import evaluate_drive
+    from terragp.evaluation.drive_protocol import evaluate_drive
 
     out = args.out or "motion_drive"
     m = evaluate_drive(args.data_dir, out, force=args.force, random_state=args.seed,

@@ -1,6 +1,6 @@
 """The motion experiments' reports: ``report.md`` (tables like the paper's) and ``metrics.json``.
 
-The protocols (:mod:`terragp.evaluation.motion_protocol`) and the reproduction
+The protocols (:mod:`~.borealtc_protocol`, :mod:`~.drive_protocol`) and the reproduction
 (:mod:`terragp.evaluation.motion_reproduce`) compute; this module formats what they computed.
 Both files are written whole or not at all (:func:`terragp._outdir.atomic_write`).
 """
@@ -22,9 +22,6 @@ __all__ = [
     "json_ready",
     "model_rows",
     "pct",
-    "steady_state_summary",
-    "write_borealtc_report",
-    "write_drive_report",
     "write_metrics",
     "write_reproduction_report",
 ]
@@ -229,152 +226,3 @@ def _timing_rows(timings: Mapping[str, float], total: float) -> list[str]:
         rows += [f"| {k} | {v:.2f} |", *parts]
         parts = []
     return [*rows, *parts, f"| **total** | {total:.2f} |"]
-
-
-def write_borealtc_report(
-        out: Path, bal: Mapping[str, float], confusion: Mapping[str, list],
-        classes: Sequence[str], timings: Mapping[str, float], total: float, *,
-        data_dir: str | Path, tau_mps: float, seed: int, n_windows: int, n_runs: int,
-        n_runs_test: int, n_test_windows: int, n_train_windows: int, n_subsampled: int,
-        classifier_kernel: str) -> None:
-    """``out/report.md`` of the BorealTC terrain classification (balanced accuracies and
-    confusion matrices)."""
-    lines = [
-        "# BorealTC terrain classification (real data)",
-        "",
-        "Data: BorealTC (LaRocque et al. 2024, arXiv:2403.16877, CC0 1.0), Husky A200, 100 Hz IMU. "
-        f"Read from `{data_dir}`.",
-        "",
-        f"- windows: 128 samples of the vertical acceleration, FFT, first 64 magnitudes; windows "
-        f"slower than {tau_mps} m/s (wheel odometry) dropped: {n_windows} windows in "
-        f"{n_runs} runs",
-        f"- split by run (never by window), seed {seed}: {n_runs_test} test runs "
-        f"({n_test_windows} windows), {n_runs - n_runs_test} training runs "
-        f"({n_train_windows} windows, "
-        f"subsampled to {n_subsampled}, stratified)",
-        "- Bayes filter: 2-step, eqs. (12)-(13), over each test run's windows in time order, with "
-        "the confusion of a run-grouped 3-fold cross validation inside the training set",
-        f"- GP classifier kernel: `{classifier_kernel}`",
-        f"- total run time {total:.1f} s",
-        "",
-        "| method | balanced accuracy |",
-        "|---|---|",
-    ]
-    names = {"gpc": "GP classifier (multi-class Laplace)",
-             "gpc_bayes": "GP classifier + Bayes filter",
-             "svm": "SVM (RBF)", "knn": "k-NN (k = 8)", "knn_bayes": "k-NN + Bayes filter",
-             "logreg": "logistic regression (log FFT)"}
-    for k in ("gpc", "gpc_bayes", "svm", "knn", "knn_bayes", "logreg"):
-        lines.append(f"| {names[k]} | {bal[k]:.3f} |")
-    lines += ["", f"Chance: {1 / len(classes):.2f}. For scale (issue 4): a logistic regression on "
-              "log FFT magnitudes reaches about 0.49 under a run-grouped split.", "",
-              "## Confusion matrices (rows true, columns predicted)", ""]
-    for k in ("gpc", "gpc_bayes", "svm", "knn"):
-        lines += [f"**{names[k]}**", "", "| true \\ predicted | " + " | ".join(classes) + " |",
-                  "|---" * (len(classes) + 1) + "|"]
-        for c, row in zip(classes, confusion[k], strict=True):
-            lines.append(f"| {c} | " + " | ".join(str(v) for v in row) + " |")
-        lines.append("")
-    lines += ["![confusion](confusion.png)", "", "## Run time per stage", "", "| stage | s |",
-              "|---|---|"] + [f"| {k} | {v:.2f} |" for k, v in timings.items()]
-    _write_text(out / "report.md", "\n".join(lines) + "\n")
-
-
-def write_drive_report(
-        out: Path, metrics: Mapping[str, Mapping[str, float]],
-        per_run: Mapping[str, Sequence[Mapping[str, float]]],
-        held_out: Sequence[tuple[str, str]], ss_lines: Sequence[str],
-        figures: Sequence[tuple[str, str]], timings: Mapping[str, float], total: float, *,
-        data_dir: str | Path, every: int, grass_train: Sequence[str],
-        grass_test: Sequence[str], asphalt_train_fraction: float,
-        train_cases: Mapping[str, int], n_max: int, n_oor: int) -> None:
-    """``out/report.md`` of the DRIVE evaluation (pooled and per held-out drive tables, the
-    steady-state check, the trajectory figures)."""
-    dt = 0.05 * every
-    lines = [
-        "# DRIVE: velocity models and open-loop position prediction (real data)",
-        "",
-        "Data: the DRIVE project of norlab-ulaval (BSD-3-Clause), Clearpath Warthog, commands and "
-        f"lidar-ICP poses at 20 Hz. Read from `{data_dir}`.",
-        "",
-        f"- commands and ground truth at {1 / dt:.1f} Hz (every {every}th 20 Hz sample); v and "
-        "omega are interval averages from the ICP poses",
-        f"- grass: training runs {grass_train}, held-out runs {grass_test}",
-        f"- asphalt: a single run; the first {asphalt_train_fraction:.0%} of its commanded time "
-        "for "
-        "training, the rest held out",
-        "- only the commanded segments of each run are used (calibration protocol, or standing "
-        "with a zero command): outside them an operator moved the robot with joystick commands "
-        f"that are not logged; {len(held_out)} held-out segments, "
-        "training cases per terrain: "
-        + ", ".join(f"{t} {n}" for t, n in train_cases.items())
-        + " (a model is only as good as the commands its terrain's drives covered)",
-        f"- GP models: at most {n_max} training cases each; averaged: {n_max // 2} per terrain",
-        "- `terrain_aware`: the model of the run's terrain (known label: DRIVE has no 100 Hz IMU, "
-        "so the vibration classifier is not part of this evaluation); `kinematic`: the commands "
-        "taken as achieved velocities",
-        f"- open loop from a standstill over each held-out drive; commands outside a model's "
-        f"training range: {'yes, warned' if n_oor else 'none'}",
-        f"- total run time {total:.1f} s",
-        "",
-        "## Prediction quality, all held-out drives pooled",
-        "",
-        "| model | | MSE | SMSE | MSDE_10 (m) |",
-        "|---|---|---|---|---|",
-    ]
-    for m in metrics:
-        lines += model_rows(m, metrics[m])[0:2]
-    lines = [ln[:-2] if ln.endswith(" | |") else ln for ln in lines]
-    lines += ["", "## Per held-out drive", "", "| drive | model | SMSE v | SMSE omega | MSDE_10 |",
-              "|---|---|---|---|---|"]
-    for i, (name, _) in enumerate(held_out):
-        for m in metrics:
-            r = per_run[m][i]
-            lines.append(f"| {name} | {m} | {fmt(r['smse_v'], 4)} | {fmt(r['smse_omega'], 4)} | "
-                         f"{fmt(r['msde_10'], 3)} |")
-    lines += ["", "## Steady-state check: terrain changes the response to the same command", ""]
-    lines += ss_lines
-    lines += ["", "## Figures", ""]
-    for name, f in figures:
-        lines += [f"![{name}]({f})", ""]
-    lines += ["## Run time per stage", "", "| stage | s |", "|---|---|"]
-    lines += [f"| {k} | {v:.2f} |" for k, v in timings.items()]
-    _write_text(out / "report.md", "\n".join(lines) + "\n")
-
-
-def steady_state_summary(ss: dict[str, np.ndarray]) -> list[str]:
-    """Per terrain: achieved / commanded body speed and yaw rate, and the same command cells."""
-    terr = ss["terrain"]
-    cx, cw = ss["cmd_body_x"], ss["cmd_body_yaw"]
-    vx, vw = ss["icp_vel_x_smoothed"], ss["icp_vel_yaw_smoothed"]
-    lines = ["Linear gain = median of `icp_vel_x_smoothed / cmd_body_x` over windows with "
-             "|cmd_body_x| > 0.5 m/s; yaw gain likewise with |cmd_body_yaw| > 0.3 rad/s. (The "
-             "source's later version swaps the ice and gravel labels: treat those two with care.)",
-             "", "| terrain | windows | linear gain | yaw gain |", "|---|---|---|---|"]
-    for t in sorted(set(terr.tolist())):
-        m = terr == t
-        ml = m & (np.abs(cx) > 0.5) & np.isfinite(vx)
-        mw = m & (np.abs(cw) > 0.3) & np.isfinite(vw)
-        gl = float(np.median(vx[ml] / cx[ml])) if ml.any() else float("nan")
-        gw = float(np.median(vw[mw] / cw[mw])) if mw.any() else float("nan")
-        lines.append(f"| {t} | {int(m.sum())} | {fmt(gl, 3)} | {fmt(gw, 3)} |")
-    # same command on different terrains: cells of 0.5 m/s x 0.5 rad/s
-    key = np.round(cx / 0.5).astype(int) * 1000 + np.round(cw / 0.5).astype(int)
-    diffs_v, diffs_w, n_cells = [], [], 0
-    for k in np.unique(key):
-        m = key == k
-        ts = sorted(set(terr[m].tolist()))
-        if len(ts) < 2:
-            continue
-        mv = [np.nanmean(vx[m & (terr == t)]) for t in ts]
-        mw = [np.nanmean(vw[m & (terr == t)]) for t in ts]
-        diffs_v.append(np.nanmax(mv) - np.nanmin(mv))
-        diffs_w.append(np.nanmax(mw) - np.nanmin(mw))
-        n_cells += 1
-    if n_cells:
-        lines += ["", f"In {n_cells} command cells (0.5 m/s x 0.5 rad/s) driven on two or more "
-                  f"terrains, the terrains' mean achieved speeds differ by a median of "
-                  f"{np.median(diffs_v):.3f} m/s and their yaw rates by "
-                  f"{np.median(diffs_w):.3f} rad/s "
-                  "for the same command."]
-    return lines
