@@ -74,3 +74,55 @@ def test_bad_inputs():
         R.msde(np.zeros((5, 3)), np.zeros((5, 3)))
     with pytest.raises(InputError, match="not among the classes"):
         R.confusion_matrix(["a"], ["z"], ["a", "b"])
+
+
+# -- probabilistic classification metrics and repeats ------------------------------------------
+def test_log_loss_matches_scikit_learn():
+    from sklearn.metrics import log_loss as sk_log_loss
+
+    from terragp.evaluation.regression import log_loss
+
+    rng = np.random.default_rng(0)
+    P = rng.dirichlet(np.ones(3), size=50)
+    y = rng.choice(["a", "b", "c"], size=50)
+    assert log_loss(y, P, ["a", "b", "c"]) == pytest.approx(
+        sk_log_loss(y, P, labels=["a", "b", "c"]), rel=1e-12)
+
+
+def test_expected_calibration_error_closed_forms():
+    from terragp.evaluation.regression import expected_calibration_error as ece
+
+    # all predictions at confidence 0.7, 70 % correct: calibrated
+    P = np.tile([0.7, 0.3], (10, 1))
+    y = np.array(["a"] * 7 + ["b"] * 3)
+    assert ece(y, P, ["a", "b"]) == pytest.approx(0.0, abs=1e-12)
+    # confidence 0.9, half correct: |0.5 - 0.9|
+    P = np.tile([0.9, 0.1], (10, 1))
+    y = np.array(["a"] * 5 + ["b"] * 5)
+    assert ece(y, P, ["a", "b"]) == pytest.approx(0.4)
+    # two bins, weighted by their share: 6 at conf 0.6 (all right), 4 at conf 1.0 (all wrong)
+    P = np.array([[0.6, 0.4]] * 6 + [[0.0, 1.0]] * 4)
+    y = np.array(["a"] * 6 + ["a"] * 4)
+    assert ece(y, P, ["a", "b"]) == pytest.approx(0.6 * 0.4 + 0.4 * 1.0)
+
+
+def test_calibration_metrics_refuse_bad_input():
+    from terragp.errors import InputError
+    from terragp.evaluation.regression import expected_calibration_error, log_loss
+
+    with pytest.raises(InputError, match="not among the classes"):
+        log_loss(["z"], np.array([[0.5, 0.5]]), ["a", "b"])
+    with pytest.raises(InputError, match=r"\(N, C\)"):
+        expected_calibration_error(["a"], np.array([0.5, 0.5]), ["a", "b"])
+    with pytest.raises(InputError, match="finite"):
+        log_loss(["a"], np.array([[np.nan, 0.5]]), ["a", "b"])
+
+
+def test_mean_sd():
+    from terragp.evaluation.regression import mean_sd
+
+    assert mean_sd([1.0, 3.0]) == pytest.approx((2.0, np.sqrt(2.0)))
+    assert mean_sd([2.0]) == (2.0, 0.0)
+    assert mean_sd([1.0, float("nan"), 3.0]) == pytest.approx((2.0, np.sqrt(2.0)))
+    m, s = mean_sd([])
+    assert np.isnan(m) and np.isnan(s)

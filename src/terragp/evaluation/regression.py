@@ -8,6 +8,9 @@
   therefore do not dominate every later position (seed 001, Sec. 5.1; segment size 10).
 * Classification accuracy overall and per class, and the share of steps at which the model of the
   true terrain was applied (seed 001, Table 2).
+* For probabilistic classifiers: the expected calibration error of the top label (Guo et al.
+  2017, "On calibration of modern neural networks", ICML, eq. 3) and the log loss.
+* :func:`mean_sd` of a metric over repeated splits or seeds.
 """
 
 from __future__ import annotations
@@ -23,6 +26,9 @@ __all__ = [
     "applied_model_accuracy",
     "balanced_accuracy",
     "confusion_matrix",
+    "expected_calibration_error",
+    "log_loss",
+    "mean_sd",
     "msde",
     "mse",
     "segment_end_errors",
@@ -149,3 +155,74 @@ def balanced_accuracy(y_true: np.ndarray | Sequence, y_pred: np.ndarray | Sequen
     if not vals:
         raise InputError("balanced_accuracy: no labels given")
     return float(np.mean(vals))
+
+
+def _proba_labels(y_true: np.ndarray | Sequence, proba: np.ndarray,
+                  classes: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Class indices of ``y_true`` in ``classes`` and the probabilities (N, C), checked."""
+    cls = [str(c) for c in classes]
+    t = np.asarray(y_true).astype(str)
+    P = np.asarray(proba, dtype=float)
+    if P.ndim != 2 or P.shape != (t.size, len(cls)):
+        raise InputError(f"probabilities must be (N, C) = ({t.size}, {len(cls)}), got {P.shape}")
+    if t.size == 0:
+        raise InputError("no labels given")
+    if not np.all(np.isfinite(P)) or np.any(P < 0):
+        raise InputError("probabilities must be finite and non-negative")
+    unknown = set(t) - set(cls)
+    if unknown:
+        raise InputError(f"labels {sorted(unknown)} are not among the classes {cls}")
+    idx = {c: i for i, c in enumerate(cls)}
+    s = P.sum(axis=1, keepdims=True)
+    if np.any(s <= 0):
+        raise InputError("every row of probabilities needs a positive sum")
+    return np.array([idx[c] for c in t]), P / s
+
+
+def expected_calibration_error(y_true: np.ndarray | Sequence, proba: np.ndarray,
+                               classes: Sequence[str], n_bins: int = 10) -> float:
+    """Expected calibration error of the top label with ``n_bins`` equal-width bins.
+
+    ``ECE = sum_b |B_b| / N * |acc(B_b) - conf(B_b)|`` where ``B_b`` holds the samples whose
+    highest probability falls in bin ``b`` (Guo et al. 2017, eq. 3). 0 for a calibrated
+    classifier; an under-confident one has ``acc > conf`` in most bins.
+
+    Parameters
+    ----------
+    y_true : sequence of str, (N,)
+    proba : ndarray of shape (N, C)
+        Class probabilities in the order of ``classes`` (rows are renormalised).
+    classes : sequence of str
+    n_bins : int
+    """
+    y, P = _proba_labels(y_true, proba, classes)
+    if int(n_bins) < 1:
+        raise InputError(f"n_bins must be at least 1, got {n_bins}")
+    conf = P.max(axis=1)
+    correct = (np.argmax(P, axis=1) == y).astype(float)
+    # bin b holds conf in ((b - 1) / n, b / n]; conf = 0 cannot occur for a normalised row
+    b = np.clip(np.ceil(conf * n_bins).astype(int) - 1, 0, n_bins - 1)
+    ece = 0.0
+    for k in range(int(n_bins)):
+        m = b == k
+        if np.any(m):
+            ece += m.mean() * abs(correct[m].mean() - conf[m].mean())
+    return float(ece)
+
+
+def log_loss(y_true: np.ndarray | Sequence, proba: np.ndarray, classes: Sequence[str],
+             eps: float = 1e-15) -> float:
+    """Mean negative log probability of the true class, ``-1/N sum_n log p(y_n | x_n)``, with
+    probabilities clipped to ``[eps, 1]`` (as scikit-learn's ``log_loss``)."""
+    y, P = _proba_labels(y_true, proba, classes)
+    return float(-np.mean(np.log(np.clip(P[np.arange(y.size), y], eps, 1.0))))
+
+
+def mean_sd(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (``ddof = 1``; 0 for a single value) of the finite
+    values of a metric over repeats; ``(nan, nan)`` when none is finite."""
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan"), float("nan")
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
