@@ -51,13 +51,21 @@ DATA = __import__("pathlib").Path(__file__).resolve().parents[2].parent / "share
 
 @pytest.mark.skipif(not (DATA / "borealtc").is_dir(), reason=f"BorealTC not present at {DATA}")
 def test_borealtc_small_run_grouped(tmp_path):
-    m = evaluate_borealtc(DATA / "borealtc", tmp_path / "b", n_train=100, random_state=0)
-    assert set(m) == {"balanced_accuracy", "confusion"}
+    # issue 9: repeated splits, so the metrics carry sd, recall per class and calibration too
+    m = evaluate_borealtc(DATA / "borealtc", tmp_path / "b", n_train=100, random_state=0,
+                          n_repeats=1)
+    assert {"balanced_accuracy", "balanced_accuracy_sd", "recall", "ece", "log_loss",
+            "n_repeats", "confusion", "repeats"} <= set(m)
     assert set(m["balanced_accuracy"]) == {"gpc", "gpc_bayes", "svm", "knn", "knn_bayes", "logreg"}
     assert m["confusion"]["labels"] == ["ASPHALT", "FLOORING", "ICE", "SANDY_LOAM", "SNOW"]
+    assert m["classes_left_out"] == {} and m["n_repeats"] == 1
+    # the shared set is logged at 100 Hz: 128 samples are the paper's 1.28 s
+    assert m["rate_hz"]["median"] == pytest.approx(100.0, rel=1e-3)
+    assert m["window_s"] == pytest.approx(1.28, rel=1e-3)
     # five classes: chance is 0.2; even 100 training windows do clearly better
     assert m["balanced_accuracy"]["gpc"] > 0.3
-    assert (tmp_path / "b" / "report.md").read_text().count("run") > 3
+    report = (tmp_path / "b" / "report.md").read_text()
+    assert report.count("run") > 3 and "1.28 s at 100 Hz" in report
 
 
 @pytest.mark.skipif(not (DATA / "drive").is_dir(), reason=f"DRIVE data not present at {DATA}")

@@ -108,3 +108,85 @@ def test_borealtc_windows_of_a_small_synthetic_tree(tmp_path):
         W = borealtc_windows(tmp_path)
     assert W.features.shape == (4 * 4, 64)
     assert sorted(set(W.runs.tolist())) == ["A/imu_00", "A/imu_01", "B/imu_00", "B/imu_01"]
+
+
+def test_measured_rate_and_spectra():
+    from terragp.motion.features import measured_rate_hz, spectra
+
+    t = (np.arange(300) * 2e7).astype(np.int64)  # 50 Hz
+    t[100:] += 10**9  # one gap: the median period ignores it
+    assert measured_rate_hz(t) == pytest.approx(50.0)
+    with pytest.raises(InputError, match="at least two samples"):
+        measured_rate_hz(t[:1])
+    rng = np.random.default_rng(1)
+    w = rng.normal(size=(3, 128, 2))
+    S = spectra(w)
+    assert S.shape == (3, 128)  # 2 channels x 64 magnitudes, channel by channel
+    np.testing.assert_allclose(S[:, :64], fft_features(w[:, :, 0]))
+    np.testing.assert_allclose(S[:, 64:], fft_features(w[:, :, 1]))
+
+
+def _tree(root, rate, n, classes=("A", "B"), runs=2, pro=True):
+    rng = np.random.default_rng(0)
+    for c in classes:
+        (root / c).mkdir(parents=True)
+        for r in range(runs):
+            t = np.arange(n) / rate
+            rows = np.column_stack([t, rng.normal(0, 0.1, (n, 5)), 9.81 + rng.normal(0, 0.1, n)])
+            np.savetxt(root / c / f"imu_0{r}.csv", rows, delimiter=",",
+                       header="time,wx,wy,wz,ax,ay,az", comments="")
+            if pro:
+                tp = np.arange(0, n / rate, 1 / 6.5)
+                v = np.where(tp < 3.0, 0.0, 0.5)  # standing still for the first 3 s
+                rows = np.column_stack([tp, 2 + 0 * tp, 3 + 0 * tp, v, v])
+                np.savetxt(root / c / f"pro_0{r}.csv", rows, delimiter=",",
+                           header="time,curL,curR,velL,velR", comments="")
+
+
+def test_borealtc_windows_at_50_hz_measure_the_rate(tmp_path):
+    # issue 9: a 50 Hz set made every window a "gap" against a hard-coded 100 Hz
+    _tree(tmp_path, 50.0, 128 * 4)
+    W = borealtc_windows(tmp_path)
+    assert W.rate_hz == {k: pytest.approx(50.0) for k in ("A/imu_00", "A/imu_01", "B/imu_00",
+                                                           "B/imu_01")}
+    # 4 windows of 2.56 s per run, the first dropped (standing still: slower than tau)
+    assert W.features.shape == (4 * 3, 64) and W.window == 128
+    np.testing.assert_allclose(np.unique(W.start_time_s), [2.56, 5.12, 7.68])
+    np.testing.assert_array_equal(W.partitions, W.runs)
+    # all six axes and the proprioception summaries
+    W6 = borealtc_windows(tmp_path, features="imu6")
+    assert W6.features.shape == (12, 6 * 64 + 8) and len(W6.feature_names) == 6 * 64 + 8
+    np.testing.assert_allclose(W6.features[:, 5 * 64:6 * 64], W.features)  # az block = seed
+    pro = W6.features[:, 6 * 64:]
+    np.testing.assert_allclose(pro[:, [0, 2]], [[2.0, 3.0]] * 12, atol=1e-9)  # mean |cur|
+    np.testing.assert_allclose(pro[:, [1, 3]], 0.0, atol=1e-6)  # constant currents: sd 0
+    moving = W6.start_time_s > 3.0  # after the start: 0.5 m/s throughout the window
+    np.testing.assert_allclose(pro[moving][:, [4, 5, 6, 7]], [[0.5, 0.0, 0.5, 0.0]] * 8,
+                               atol=1e-6)
+    ramp = pro[~moving][:, 4]  # the window where it sets off: between 0 and 0.5, with an sd
+    assert np.all((ramp > 0.1) & (ramp < 0.5)) and np.all(pro[~moving][:, 5] > 0.1)
+    with pytest.raises(InputError, match="unknown feature set"):
+        borealtc_windows(tmp_path, features="fft")
+
+
+def test_borealtc_windows_in_partitions_and_seconds(tmp_path):
+    _tree(tmp_path, 50.0, 50 * 16, pro=False)  # 16 s runs, no pro files
+    with pytest.warns(UserWarning, match="no pro file"):
+        W = borealtc_windows(tmp_path, window_s=1.7, hop_s=0.5, partition_s=5.0)
+    assert W.window == 85  # 1.7 s at the measured 50 Hz
+    # 3 complete 5 s partitions per run, windows at 0, 0.5, ..., 3.0 s inside each (7)
+    assert W.features.shape == (4 * 3 * 7, 42)
+    assert len(set(W.partitions.tolist())) == 12
+    part0 = W.start_time_s[W.partitions == "A/imu_00#1"]
+    np.testing.assert_allclose(part0, 5.0 + 0.5 * np.arange(7))
+
+
+def test_borealtc_windows_drop_gaps_at_the_measured_rate(tmp_path):
+    _tree(tmp_path, 50.0, 128 * 4, runs=1, pro=False)
+    f = tmp_path / "A" / "imu_00.csv"
+    rows = np.loadtxt(f, delimiter=",", skiprows=1)
+    rows[200:, 0] += 0.5  # a 0.5 s gap inside the second window
+    np.savetxt(f, rows, delimiter=",", header="time,wx,wy,wz,ax,ay,az", comments="")
+    with pytest.warns(GapWarning, match="1 window"):
+        W = borealtc_windows(tmp_path)
+    assert np.sum(W.runs == "A/imu_00") == 3 and np.sum(W.runs == "B/imu_00") == 4

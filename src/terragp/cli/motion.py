@@ -95,12 +95,19 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _borealtc(args: argparse.Namespace) -> int:
-    from terragp.evaluation.borealtc_protocol import evaluate_borealtc
+    from terragp.evaluation.borealtc_protocol import METHODS, evaluate_borealtc
 
     out = args.out or "motion_borealtc"
+    repeats = args.repeats if args.repeats is not None else (2 if args.quick else 5)
     m = evaluate_borealtc(args.data_dir, out, force=args.force, random_state=args.seed,
-                          quick=args.quick)
-    emit(args, m, f"terrain classification on BorealTC: report {out}/report.md")
+                          quick=args.quick, n_repeats=repeats, features=args.features,
+                          protocol=args.protocol)
+    bal, sd = m["balanced_accuracy"], m["balanced_accuracy_sd"]
+    lines = [(f"{k} balanced accuracy", f"{bal[k]:.3f} +- {sd[k]:.3f} (ECE {m['ece'][k]:.3f})")
+             for k in METHODS if k in bal]
+    emit(args, m, f"terrain classification on BorealTC ({m['n_repeats']} repeat(s), "
+         f"{m['window_samples']}-sample windows = {m['window_s']:.3g} s): report "
+         f"{out}/report.md", lines)
     return 0
 
 
@@ -215,11 +222,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.set_defaults(func=_reproduce)
 
     b = sub.add_parser("evaluate-borealtc", help="terrain classification on the BorealTC data set")
-    b.add_argument("data_dir", help="BorealTC folder (holding ASPHALT/, SNOW/, ...)")
+    b.add_argument("data_dir", help="BorealTC folder (one folder per class, e.g. ASPHALT/, "
+                   "SNOW/, with imu_XX.csv and pro_XX.csv; any IMU rate)")
     b.add_argument("--out", default=None,
                    help="output folder for report.md and metrics.json (default: motion_borealtc)")
-    add_seed_argument(b, "the folds and the fits")
-    b.add_argument("--quick", action="store_true", help="fewer training windows")
+    add_seed_argument(b, "the splits and the fits (repeat r uses seed N + r)")
+    b.add_argument("--repeats", type=int_in(1, 50), default=None, metavar="N",
+                   help="splits to average over, 1 to 50 (default 5, or 2 "
+                   "with --quick; under --protocol borealtc the folds, at most 5)")
+    b.add_argument("--features", choices=("seed", "imu6"), default="seed",
+                   help="seed: 64 FFT magnitudes of the vertical acceleration (seed 001, eq. 11); "
+                   "imu6: spectra of all six IMU axes plus motor currents and wheel speeds "
+                   "(default seed)")
+    b.add_argument("--protocol", choices=("run", "borealtc"), default="run",
+                   help="run: hold out whole runs (default); borealtc: the BorealTC paper's "
+                   "5 s partitions in 5 stratified folds with 1.7 s windows (flatters: one run "
+                   "on both sides)")
+    b.add_argument("--quick", action="store_true", help="fewer training windows (seconds)")
     b.add_argument("--force", action="store_true", help="overwrite an existing report in --out")
     add_output_arguments(b)
     b.set_defaults(func=_borealtc)

@@ -24,6 +24,7 @@ __all__ = [
     "plot_prediction",
     "plot_trajectories",
     "plot_trajectory_ellipses",
+    "plot_reliability",
     "plot_velocities",
 ]
 
@@ -253,6 +254,42 @@ def plot_confusions(path: str | Path, classes: list[str], mats: dict[str, np.nda
         ax.set_xlabel("predicted")
     axes[0, 0].set_ylabel("true")
     fig.suptitle(title)
+    fig.tight_layout()
+    _save_png(fig, path, 100)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_reliability(path: str | Path, curves: dict[str, tuple[np.ndarray, np.ndarray]],
+                     n_bins: int = 10, title: str = "") -> Path:
+    """Reliability diagram: accuracy against the confidence of the top label, per method.
+
+    ``curves`` maps a method name to ``(confidence (N,), correct (N,) of 0/1)``. Samples are
+    binned into ``n_bins`` equal-width confidence bins (as the expected calibration error of
+    :func:`terragp.evaluation.regression.expected_calibration_error`); each bin's accuracy is
+    drawn at its mean confidence, the diagonal is a calibrated classifier (below it:
+    over-confident, above it: under-confident). The lower panel counts the samples per bin.
+    """
+    plt = _plt()
+    fig, (ax, axn) = plt.subplots(2, 1, figsize=(5.2, 6.0), sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 1]})
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8, label="calibrated")
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    width = 1.0 / n_bins / (len(curves) + 1)
+    for i, (name, (conf, correct)) in enumerate(curves.items()):
+        conf = np.asarray(conf, dtype=float)
+        correct = np.asarray(correct, dtype=float)
+        b = np.clip(np.ceil(conf * n_bins).astype(int) - 1, 0, n_bins - 1)
+        cnt = np.bincount(b, minlength=n_bins)
+        has = cnt > 0
+        mc = np.bincount(b, conf, n_bins)[has] / cnt[has]
+        acc = np.bincount(b, correct, n_bins)[has] / cnt[has]
+        col = _SPARE_COLORS[i % len(_SPARE_COLORS)]
+        ax.plot(mc, acc, "o-", color=col, ms=4, label=name)
+        axn.bar(edges[:-1] + (i + 0.5) * width, cnt, width=width, color=col, align="edge")
+    ax.set(xlim=(0, 1), ylim=(0, 1), ylabel="accuracy in the bin", title=title)
+    ax.legend(fontsize=7, loc="upper left")
+    axn.set(xlabel="confidence of the top label", ylabel="windows")
     fig.tight_layout()
     _save_png(fig, path, 100)
     plt.close(fig)
