@@ -124,3 +124,16 @@ def test_bad_inputs_are_one_line_errors_with_nothing_written(set50, tmp_path, ca
     with pytest.raises(InputError, match="unknown feature set"):
         evaluate_borealtc(set50, tmp_path / "o4", features="fft")
     assert _gone(tmp_path / "o4")
+
+
+def test_runs_at_different_rates_are_reported(tmp_path):
+    write_synthetic_borealtc(tmp_path / "x", {"A": 2}, rate_hz=50.0, duration_s=16.0)
+    write_synthetic_borealtc(tmp_path / "y", {"B": 2}, rate_hz=100.0, duration_s=8.0)
+    root = tmp_path / "mixed"
+    root.mkdir()
+    (tmp_path / "x" / "A").rename(root / "A")
+    (tmp_path / "y" / "B").rename(root / "B")
+    m = evaluate_borealtc(root, tmp_path / "o", quick=True, n_repeats=1)
+    assert m["rate_hz"]["min"] == pytest.approx(50.0) and m["rate_hz"]["max"] == pytest.approx(100)
+    report = (tmp_path / "o" / "report.md").read_text()
+    assert "per run 50 to 100 Hz" in report and "the window lasts 1.28 to 2.56 s" in report

@@ -190,3 +190,16 @@ def test_borealtc_windows_drop_gaps_at_the_measured_rate(tmp_path):
     with pytest.warns(GapWarning, match="1 window"):
         W = borealtc_windows(tmp_path)
     assert np.sum(W.runs == "A/imu_00") == 3 and np.sum(W.runs == "B/imu_00") == 4
+
+
+def test_borealtc_windows_with_runs_at_different_rates(tmp_path):
+    _tree(tmp_path / "a", 50.0, 128 * 3, classes=("A",), runs=1, pro=False)
+    _tree(tmp_path / "b", 200.0, 128 * 3, classes=("B",), runs=1, pro=False)
+    (tmp_path / "a" / "A").rename(tmp_path / "A")
+    (tmp_path / "b" / "B").rename(tmp_path / "B")
+    with pytest.warns(UserWarning, match="no pro file"):
+        W = borealtc_windows(tmp_path)
+    assert W.rate_hz == {"A/imu_00": pytest.approx(50.0), "B/imu_00": pytest.approx(200.0)}
+    # 128 samples each: 2.56 s in the 50 Hz run, 0.64 s in the 200 Hz run
+    np.testing.assert_allclose(W.start_time_s[W.runs == "A/imu_00"], [0.0, 2.56, 5.12])
+    np.testing.assert_allclose(W.start_time_s[W.runs == "B/imu_00"], [0.0, 0.64, 1.28])

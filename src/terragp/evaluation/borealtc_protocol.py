@@ -124,7 +124,8 @@ def _subsample(y: np.ndarray, tr: np.ndarray, classes: Sequence[str], n_train: i
                                       replace=False) for c in classes])
 
 
-def _calibrated_svm(X: np.ndarray, y: np.ndarray, g: np.ndarray, seed: int) -> tuple[Any, str]:
+def _calibrated_svm(X: np.ndarray, y: np.ndarray, g: np.ndarray, seed: int,
+                    unit: str) -> tuple[Any, str]:
     """RBF SVM with sigmoid-calibrated probabilities; folds grouped by ``g`` where every class has
     at least 2 training groups, else by window (said in the returned description)."""
     from sklearn.calibration import CalibratedClassifierCV
@@ -136,10 +137,10 @@ def _calibrated_svm(X: np.ndarray, y: np.ndarray, g: np.ndarray, seed: int) -> t
     if n_groups >= 2:
         k = min(3, n_groups)
         cv = list(StratifiedGroupKFold(n_splits=k, shuffle=True, random_state=seed).split(X, y, g))
-        how = f"{k} folds grouped by run"
+        how = f"{k} folds grouped by {unit}"
     else:
         cv = list(StratifiedKFold(n_splits=3, shuffle=True, random_state=seed).split(X, y))
-        how = "3 folds by window (a class has a single training run)"
+        how = f"3 folds by window (a class has a single training {unit})"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # a fold short of a class: sklearn copes
         model = CalibratedClassifierCV(svc, method="sigmoid", cv=cv, ensemble=False).fit(X, y)
@@ -181,7 +182,8 @@ def _one_split(W, classes: list[str], te_mask: np.ndarray, groups: np.ndarray, n
         P["knn_bayes"] = _beliefs_per_run(knn, P["knn"], W.runs[te], W.start_time_s[te])
     Xtr, Xte = np.log(Ftr + 1e-3), np.log(Fte + 1e-3)
     sc = StandardScaler().fit(Xtr)
-    svm, how = _calibrated_svm(sc.transform(Xtr), ytr, gtr, seed)
+    svm, how = _calibrated_svm(sc.transform(Xtr), ytr, gtr, seed,
+                               "run" if bayes else "5 s partition")
     P["svm"] = _columns(svm.predict_proba(sc.transform(Xte)), svm.classes_, gpc.classes_)
     lr = make_pipeline(StandardScaler(), LogisticRegression(max_iter=2000)).fit(Xtr, ytr)
     P["logreg"] = _columns(lr.predict_proba(Xte), lr.classes_, gpc.classes_)
@@ -331,7 +333,8 @@ def evaluate_borealtc(data_dir: str | Path, out_dir: str | Path, force: bool = F
             "rate_hz": {"median": float(np.median(rates)), "min": float(rates.min()),
                         "max": float(rates.max()), "per_run": dict(W.rate_hz)},
             "classes": classes, "classes_left_out": left, "n_windows": int(W.features.shape[0]),
-            "n_runs": len(W.rate_hz), "seed": seed, "tau_mps": tau_mps})
+            "n_runs": len(W.rate_hz), "seed": seed, "tau_mps": tau_mps,
+            "test_fraction": test_fraction})
         clean = write_metrics(out, metrics)
         methods = [m for m in METHODS if m in metrics["balanced_accuracy"]]
         Pl.plot_confusions(out / "confusion.png", classes,
@@ -416,7 +419,8 @@ def write_borealtc_report(out: Path, metrics: Mapping[str, Any], timings: Mappin
             "imu6: FFT magnitudes of all six IMU axes, plus mean |x| and sd of the motor currents "
             "and wheel speeds where every run has its pro file")
     if m["protocol"] == "run":
-        split = (f"split by run (never by window): about 30 % of each class's runs held out, a new "
+        split = (f"split by run (never by window): about {100 * m['test_fraction']:.0f} % of each "
+                 "class's runs held out, a new "
                  f"draw per repeat (seeds {m['seed']} to {m['seed'] + n - 1})")
     else:
         split = ("the BorealTC paper's protocol (norlab-ulaval/BorealTC, utils/preprocessing.py "
@@ -438,8 +442,10 @@ def write_borealtc_report(out: Path, metrics: Mapping[str, Any], timings: Mappin
     for c, why in m["classes_left_out"].items():
         lines.append(f"- class **{c} left out**: {why}")
     rep0 = m["repeats"][0]
+    if m["protocol"] == "run":
+        lines.append("- Bayes filter: 2-step, eqs. (12)-(13), over each test run's windows in time "
+                     "order")
     lines += [
-        "- Bayes filter: 2-step, eqs. (12)-(13), over each test run's windows in time order",
         f"- SVM probabilities: CalibratedClassifierCV(SVC(rbf), sigmoid, ensemble=False), "
         f"{rep0['svm_calibration']}",
         f"- training windows per repeat: {rep0['n_train_windows']} (class-stratified subsample); "

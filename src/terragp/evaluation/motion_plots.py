@@ -22,9 +22,9 @@ __all__ = [
     "plot_confusions",
     "plot_predicted_path",
     "plot_prediction",
+    "plot_reliability",
     "plot_trajectories",
     "plot_trajectory_ellipses",
-    "plot_reliability",
     "plot_velocities",
 ]
 
@@ -287,7 +287,8 @@ def plot_reliability(path: str | Path, curves: dict[str, tuple[np.ndarray, np.nd
         col = _SPARE_COLORS[i % len(_SPARE_COLORS)]
         ax.plot(mc, acc, "o-", color=col, ms=4, label=name)
         axn.bar(edges[:-1] + (i + 0.5) * width, cnt, width=width, color=col, align="edge")
-    ax.set(xlim=(0, 1), ylim=(0, 1), ylabel="accuracy in the bin", title=title)
+    ax.set(xlim=(0, 1), ylim=(0, 1), ylabel="accuracy in the bin")
+    ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
     axn.set(xlabel="confidence of the top label", ylabel="windows")
     fig.tight_layout()
