@@ -231,14 +231,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="splits to average over, 1 to 50 (default 5, or 2 "
                    "with --quick; under --protocol borealtc the folds, at most 5)")
     b.add_argument("--features", choices=("seed", "imu6"), default="seed",
-                   help="seed: 64 FFT magnitudes of the vertical acceleration (seed 001, eq. 11); "
-                   "imu6: spectra of all six IMU axes plus motor currents and wheel speeds "
-                   "(default seed)")
+                   help="seed: 64 FFT magnitudes of the vertical acceleration (the paper's "
+                   "eq. 11); imu6: spectra of all six IMU axes plus motor currents and wheel "
+                   "speeds (default seed)")
     b.add_argument("--protocol", choices=("run", "borealtc"), default="run",
                    help="run: hold out whole runs (default); borealtc: the BorealTC paper's "
                    "5 s partitions in 5 stratified folds with 1.7 s windows (flatters: one run "
                    "on both sides)")
-    b.add_argument("--quick", action="store_true", help="fewer training windows (seconds)")
+    b.add_argument("--quick", action="store_true",
+                   help="400 training windows and 2 repeats unless --repeats is given")
     b.add_argument("--force", action="store_true", help="overwrite an existing report in --out")
     add_output_arguments(b)
     b.set_defaults(func=_borealtc)
