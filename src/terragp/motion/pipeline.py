@@ -3,18 +3,34 @@
 Two inputs arrive independently: IMU samples at 100 Hz and drive commands at about 3 Hz. Every
 time a full window of 128 vertical-acceleration samples has arrived and the robot is faster than
 ``tau``, the window is classified (GPC), the 2-step Bayes filter is updated, and the terrain of
-the highest belief becomes the *applied model*; otherwise the last model is kept. Every command
-advances the UKF: the applied terrain's GP velocity model predicts ``(v, omega)`` with its
-variance, which the UKF carries into the pose ``(x, y, theta)``.
+the highest belief becomes the *applied model*; otherwise the last model is kept. Before the
+first classification no terrain is known: the applied model is then the mixture of all terrain
+models weighted by the filter's belief (its initial state, the classifier's class prior),
+moment matched (:mod:`terragp.motion.mixture`; applied-model label ``"mixture"``), unless
+``initial_terrain`` forces one terrain. Every command advances the UKF: the applied model
+predicts ``(v, omega)`` with its variance, which the UKF carries into the pose
+``(x, y, theta)``.
 
 The UKF state is ``[x, y, theta, v_prev, omega_prev]``: the previous velocities are GP inputs
 (eq. 10), so the velocity uncertainty feeds back into the next prediction, and the pose inherits
-the uncertainty of both (seed 001, Fig. 3). Each step is one :func:`terragp.filters.ukf.predict`:
-the transition evaluates the GP mean at the state's sigma points and the GP variance at the mean
-(the first sigma point); that variance is the additive process noise of ``(v, omega)``, mapped
-into the pose through the period's kinematics linearised at the mean, ``J var J^T`` (GP-UKF, Ko
-et al. 2007). (The UKF could instead carry the GP noise as augmented sigma points,
-``ukf.predict(..., noise_cov=...)``; this pipeline keeps the linearised additive form.)
+the uncertainty of both (seed 001, Fig. 3). Each step is one :func:`terragp.filters.ukf.predict`
+with the GP's predictive noise as augmented sigma points (``noise="augmented"``, the default;
+Julier & Uhlmann 2004, Sec. V.B): the state is augmented with a standard-normal
+``w = (w_v, w_omega)``, and the transition of each of the ``2 (5 + 2) + 1 = 15`` sigma points is
+
+    (v, omega) = mu_GP(u(x)) + sqrt(var_GP(u(x_mean))) * w      (per output)
+    theta' = theta + omega dt,  p' = p + v dt [cos, sin](theta + omega dt / 2)
+
+with ``u(x)`` the eq. (10) inputs of the sigma point's state: the GP mean is evaluated at every
+sigma point and the GP predictive variance (latent variance plus noise) once, at the state's
+mean, which here is the same as evaluating it per sigma point: the augmented covariance is block
+diagonal, so the sigma points that move the state carry ``w = 0`` and those that carry noise sit
+at the state's mean. The noise thus goes through the unicycle kinematics of the same step
+(heading and position non-linearly) and, as ``v_prev, omega_prev``, into the next step's GP
+inputs. ``noise="linearised"`` keeps the former form for comparison: the GP variance at the
+mean as additive noise of ``(v, omega)``, mapped into the pose by the kinematics' Jacobian at the
+mean, ``J var J^T`` (GP-UKF, Ko et al. 2007). Both are checked against Monte Carlo rollouts of
+the same GP in :mod:`terragp.evaluation.ukf_monte_carlo`.
 """
 
 from __future__ import annotations
@@ -31,9 +47,11 @@ from terragp.filters import bayes, ukf
 from terragp.logs import DriveLog
 from terragp.motion.dataset import VelocityDataset
 from terragp.motion.features import DEFAULT_TAU_MPS, WINDOW, fft_features
+from terragp.motion.mixture import MIXTURE_LABEL, MixtureVelocityModel
 from terragp.motion.velocity import OutOfRangeWarning
 
 __all__ = [
+    "NOISE_FORMS",
     "STATE_NAMES",
     "DynamicPredictor",
     "DynamicResult",
@@ -45,7 +63,10 @@ __all__ = [
 ]
 
 STATE_NAMES = ("x", "y", "theta", "v", "omega")
+#: How the GP's predictive variance enters the UKF step (:func:`velocity_step`).
+NOISE_FORMS = ("augmented", "linearised")
 _ANGLES = (2,)
+_UNIT_NOISE = np.eye(2)  # w ~ N(0, I), scaled by the GP's standard deviation in the transition
 
 
 class VelocityModel(Protocol):
@@ -122,7 +143,7 @@ def _means_and_var(model: VelocityModel, inp: np.ndarray) -> tuple[np.ndarray, n
 
 
 def velocity_step(state: ukf.GaussianState, model: VelocityModel, cmd: np.ndarray, dt: float,
-                  use_ukf: bool = True
+                  use_ukf: bool = True, noise: str = "augmented"
                   ) -> tuple[ukf.GaussianState, np.ndarray, np.ndarray, bool]:
     """Advance one command period.
 
@@ -131,23 +152,30 @@ def velocity_step(state: ukf.GaussianState, model: VelocityModel, cmd: np.ndarra
     state : GaussianState
         ``[x, y, theta, v_prev, omega_prev]``.
     model : velocity model
-        ``predict(X, return_var=..., check_range=...)`` as in :mod:`terragp.motion.velocity`.
+        ``predict(X, return_var=..., check_range=...)`` as in :mod:`terragp.motion.velocity`
+        (``predict_first_var`` is used when present).
     cmd : ndarray of shape (4,)
         ``[l_{t-1}, l_t, r_{t-1}, r_t]``.
     dt : float
         Period (s) until the next command.
     use_ukf : bool
         False propagates the mean only (the SVM approach of Sec. 5.2 has no variance).
+    noise : {"augmented", "linearised"}
+        How the GP's predictive variance enters (module docstring): as augmented sigma points
+        through the step's kinematics, or as ``J var J^T`` linearised at the mean.
 
     Returns
     -------
     state : GaussianState
         Pose at the next command.
     vw_mean, vw_var : ndarray of shape (2,)
-        Predicted ``(v, omega)`` and their GP variance at the mean input.
+        Predicted ``(v, omega)`` (GP mean at the state's mean) and their GP predictive variance
+        there.
     out_of_range : bool
         Whether the commands lie outside the model's training range.
     """
+    if noise not in NOISE_FORMS:
+        raise InputError(f"unknown noise form {noise!r}; use one of {list(NOISE_FORMS)}")
     x = state.mean
     cmd = np.asarray(cmd, dtype=float)
     dt = float(dt)
@@ -161,6 +189,17 @@ def velocity_step(state: ukf.GaussianState, model: VelocityModel, cmd: np.ndarra
         m[2] = ukf.wrap_angle(m[2])
         return ukf.GaussianState(m, np.zeros_like(state.cov)), vw[0], var, oor
     gp: dict[str, np.ndarray] = {}
+    if noise == "augmented":
+        def transition_aug(X: np.ndarray, W: np.ndarray) -> np.ndarray:
+            # the GP mean at every sigma point, its predictive variance at the first one (the
+            # state's mean; the noise sigma points sit there), the noise scaled by its standard
+            # deviation and pushed through this step's kinematics
+            gp["vw"], gp["var"] = _means_and_var(model, _inputs(X, cmd))
+            sd = np.sqrt(np.maximum(gp["var"], 1e-12))
+            return _propagate(X, gp["vw"] + W * sd, dt)
+
+        new = ukf.predict(state, transition_aug, noise_cov=_UNIT_NOISE, angles=_ANGLES)
+        return new, gp["vw"][0], gp["var"], oor
 
     def transition(X: np.ndarray) -> np.ndarray:
         # the GP mean at every sigma point (one kernel evaluation per output) and its variance
@@ -219,9 +258,11 @@ def _warn_oor(n: int, names: set[str]) -> None:
 
 
 def predict_fixed(model: VelocityModel, ds: VelocityDataset, use_ukf: bool = True,
-                  start: ukf.GaussianState | None = None) -> Trajectory:
+                  start: ukf.GaussianState | None = None, noise: str = "augmented"
+                  ) -> Trajectory:
     """Open-loop prediction of a whole drive with one model (the single-terrain and averaged
-    baselines), from a standing start at the drive's first pose."""
+    baselines), from a standing start at the drive's first pose (``noise``: as in
+    :func:`velocity_step`)."""
     K = ds.stamp_ns.size
     st = start or initial_pose_state(*ds.pose_xyt[0])
     means = np.empty((K, 5))
@@ -232,7 +273,7 @@ def predict_fixed(model: VelocityModel, ds: VelocityDataset, use_ukf: bool = Tru
     n_oor = 0
     for k in range(K - 1):
         cmd = np.array([lp, ds.left[k], rp, ds.right[k]])
-        st, m, v, oor = velocity_step(st, model, cmd, ds.dt_s[k], use_ukf)
+        st, m, v, oor = velocity_step(st, model, cmd, ds.dt_s[k], use_ukf, noise)
         n_oor += oor
         means[k + 1], covs[k + 1] = st.mean, st.cov
         out[k] = [m[0], m[1], v[0], v[1]]
@@ -264,14 +305,26 @@ class DynamicPredictor:
     start : GaussianState, optional
         Initial pose (standing).
     initial_terrain : str, optional
-        Model applied before the first classification (default: the first class).
+        Model applied before the first classification. Default: the mixture of all terrain
+        models weighted by the filter's initial belief (the classifier's ``prior_`` when it has
+        one, else uniform), moment matched (:class:`~terragp.motion.mixture.MixtureVelocityModel`,
+        applied-model label ``"mixture"``).
+    noise : {"augmented", "linearised"}
+        How the GP variance enters the UKF (:func:`velocity_step`).
+
+    Attributes
+    ----------
+    belief : BeliefState
+        The Bayes filter's state; it starts at the classifier's class prior.
+    current : str
+        The applied model's label: a terrain, or ``"mixture"`` before the first classification.
     """
 
     def __init__(self, classifier: TerrainClassifier, models: Mapping[str, VelocityModel],
                  tau_mps: float = DEFAULT_TAU_MPS,
                  use_ukf: bool = True, use_bayes: bool = True, imu_rate_hz: float = 100.0,
                  window: int = WINDOW, start: ukf.GaussianState | None = None,
-                 initial_terrain: str | None = None) -> None:
+                 initial_terrain: str | None = None, noise: str = "augmented") -> None:
         classes = [str(c) for c in classifier.classes_]
         missing = [c for c in classes if c not in models]
         if missing:
@@ -281,6 +334,9 @@ class DynamicPredictor:
             )
         if window < 128:
             raise InputError(f"classification windows need at least 128 samples, got {window}")
+        if noise not in NOISE_FORMS:
+            raise InputError(f"unknown noise form {noise!r}; use one of {list(NOISE_FORMS)}")
+        self.noise = noise
         self.classifier = classifier
         self.models = models
         self.classes = classes
@@ -290,9 +346,15 @@ class DynamicPredictor:
         self.window = int(window)
         self.period_ns = 1e9 / imu_rate_hz
         self.state = start or initial_pose_state()
-        self.belief = bayes.initial_state(len(classes))
+        prior = getattr(classifier, "prior_", None)
+        self.belief = bayes.initial_state(len(classes), None if prior is None else
+                                          np.asarray(prior, dtype=float))
+        self._mixture: MixtureVelocityModel | None = None
         if initial_terrain is None:
-            self.current = classes[0]
+            # no terrain known yet: the terrain models mixed by the filter's belief (the prior)
+            label = MIXTURE_LABEL if MIXTURE_LABEL not in models else f"{MIXTURE_LABEL} (prior)"
+            self._mixture = MixtureVelocityModel(models, classes, self.belief.belief, name=label)
+            self.current = self._mixture.name
         else:
             if initial_terrain not in models:
                 raise InputError(f"unknown terrain {initial_terrain!r}; known: {sorted(models)}")
@@ -404,11 +466,16 @@ class DynamicPredictor:
         self._pending = None
         return self.state
 
+    def _model(self, label: str) -> VelocityModel:
+        if self._mixture is not None and label == self._mixture.name:
+            return self._mixture
+        return self.models[label]
+
     def _advance(self, stamp_ns: int, t0: int, l0: float, r0: float, terr: str) -> None:
         lp, rp = self._lr_prev
         cmd = np.array([lp, l0, rp, r0])
-        self.state, m, v, oor = velocity_step(self.state, self.models[terr], cmd,
-                                              (stamp_ns - t0) * 1e-9, self.use_ukf)
+        self.state, m, v, oor = velocity_step(self.state, self._model(terr), cmd,
+                                              (stamp_ns - t0) * 1e-9, self.use_ukf, self.noise)
         self.n_out_of_range += oor
         self._lr_prev = (l0, r0)
         self.last_step = (m, v, terr)
@@ -429,14 +496,16 @@ class DynamicResult:
 def run_dynamic(log: DriveLog, ds: VelocityDataset, classifier: TerrainClassifier,
                 models: Mapping[str, VelocityModel],
                 tau_mps: float = DEFAULT_TAU_MPS, use_ukf: bool = True, use_bayes: bool = True,
-                initial_terrain: str | None = None) -> DynamicResult:
+                initial_terrain: str | None = None, noise: str = "augmented") -> DynamicResult:
     """Replay a drive through :class:`DynamicPredictor`, interleaving IMU samples and commands
-    by time as they would arrive on the robot."""
+    by time as they would arrive on the robot (``initial_terrain``, ``noise``: as there; by
+    default the steps before the first classification apply the belief-weighted mixture,
+    labelled ``"mixture"``)."""
     t_imu = np.asarray(log.imu.stamp_ns, dtype=np.int64)
     az = np.asarray(log.imu.linear_acceleration, dtype=float)[:, 2]
     pred = DynamicPredictor(classifier, models, tau_mps=tau_mps, use_ukf=use_ukf,
                             use_bayes=use_bayes, start=initial_pose_state(*ds.pose_xyt[0]),
-                            initial_terrain=initial_terrain)
+                            initial_terrain=initial_terrain, noise=noise)
     K = ds.stamp_ns.size
     means = np.empty((K, 5))
     covs = np.empty((K, 5, 5))
