@@ -288,8 +288,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="a model file of `motion train`")
     q.add_argument("--out", required=True, metavar="DIR", help="output folder")
     q.add_argument("--initial-terrain", default=None, metavar="TERRAIN",
-                   help="model applied before the first classification (default: the first "
-                        "terrain of the model)")
+                   help="model applied before the first classification (default: the "
+                        "mixture of all terrain models weighted by the classifier's prior)")
     q.add_argument("--flavour", default=None, metavar="{mcap,sqlite3,ros1}",
                    help="flavour of the output path bag (default mcap)")
     q.add_argument("--force", action="store_true", help="overwrite a prediction in DIR")

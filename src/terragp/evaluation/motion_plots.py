@@ -220,9 +220,11 @@ def plot_classification(path: str | Path, classes: list[str],
         ax.legend(fontsize=7, loc="best")
         ax = axes[2 * r + 1]
         ax.step(true_t_s, tt, "k-", where="post", lw=1.0, label="true terrain")
-        ax.plot(d["step_t_s"], [idx[c] for c in d["applied"]], "s", color="tab:green", ms=3,
-                label="applied model")
-        ax.set_yticks(range(len(classes)), classes)
+        # -1: the belief-weighted mixture of the terrain models, before the first classification
+        app = [idx.get(str(c), -1) for c in d["applied"]]
+        ax.plot(d["step_t_s"], app, "s", color="tab:green", ms=3, label="applied model")
+        extra = ["mixture"] if -1 in app else []
+        ax.set_yticks(range(-len(extra), len(classes)), extra + list(classes))
         ax.set_title(f"{name}: applied models")
         ax.legend(fontsize=7, loc="best")
     axes[-1].set_xlabel("time (s)")

@@ -17,7 +17,8 @@ writing the same folder:
 ``prediction.csv``
     One row per command stamp: ``stamp_ns, t_s, x_m, y_m, theta_rad, cov_xx, cov_xy,
     cov_xtheta, cov_yy, cov_ytheta, cov_thetatheta, v_mps, omega_rps, v_var, omega_var,
-    applied_terrain`` (velocity and terrain of the step that ends at this row; empty in row 0)
+    applied_terrain`` (velocity and terrain of the step that ends at this row, ``mixture``
+    before the first classification; empty in row 0)
     and ``odom_x_m, odom_y_m, odom_theta_rad`` (the bag's odometry at the stamp; empty outside
     it or without odometry).
 ``prediction`` (``prediction.bag`` for ROS 1)
@@ -82,7 +83,8 @@ class MotionPrediction:
     v, omega, v_var, omega_var : ndarray of shape (K - 1,)
         Velocity of each step and its GP variance.
     applied : ndarray of shape (K - 1,) of str
-        Terrain model applied in each step.
+        Terrain model applied in each step (``"mixture"``: the belief-weighted mixture of all
+        terrain models, before the first classification).
     odom_xyt : ndarray of shape (K, 3) or None
         The drive's odometry ``x, y, theta`` at the stamps (NaN outside it); None without
         odometry.
@@ -150,7 +152,9 @@ def predict_drive(log: DriveLog, model: MotionModel, *,
         Commands and IMU; odometry is optional (start pose and comparison only).
     model : MotionModel
     initial_terrain : str, optional
-        Model applied before the first classification (default: the classifier's first class).
+        Model applied before the first classification. Default: the mixture of the terrain
+        models weighted by the Bayes filter's initial belief (the classifier's class prior),
+        moment matched; those steps' ``applied`` label is ``"mixture"``.
 
     Raises
     ------
@@ -261,7 +265,9 @@ def predict_motion_from_bag(
     force : bool
         Overwrite a previous prediction in ``out_dir``.
     initial_terrain : str, optional
-        Model applied before the first classification (default: the classifier's first class).
+        Model applied before the first classification. Default: the mixture of the terrain
+        models weighted by the Bayes filter's initial belief (the classifier's class prior),
+        moment matched; those steps' ``applied`` label is ``"mixture"``.
     flavour : {"mcap", "sqlite3", "ros1"}
         Of the path bag.
     draw : callable, optional
