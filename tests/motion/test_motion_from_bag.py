@@ -120,7 +120,11 @@ def test_prediction_csv_png_and_bag_agree(simulated):
     assert len(rows) == pred["n_steps"] + 1 == 45
     assert rows[0]["applied_terrain"] == "" and rows[0]["v_mps"] == ""
     applied = [r["applied_terrain"] for r in rows[1:]]
-    assert set(applied) <= {"asphalt", "field", "grass"}
+    # before the first classification: the prior-weighted mixture of the terrain models
+    n_mix = applied.count("mixture")
+    assert applied[0] == "mixture" and 0 < n_mix < len(applied) // 2
+    assert set(applied[n_mix:]) <= {"asphalt", "field", "grass"}
+    assert pred["n_classifications"] > 0
     assert {t: applied.count(t) for t in set(applied)} == pred["terrains_applied"]
     xy = np.array([[float(r["x_m"]), float(r["y_m"])] for r in rows])
     odom = np.array([[float(r["odom_x_m"]), float(r["odom_y_m"])] for r in rows])
@@ -171,6 +175,13 @@ def test_prediction_is_data_figure_and_scores_come_from_the_caller(simulated, tm
     assert p.final_position_std_m == pytest.approx(pred["final_position_std_m"])
     scores = score_prediction(p)
     assert scores == pytest.approx({k: pred[k] for k in scores})
+    # a forced initial terrain replaces the mixture until the first classification
+    q = predict_drive(read_drive_log(sim["test"]), load_motion_model(d / "motion.npz"),
+                      initial_terrain="grass")
+    n_mix = int(np.sum(p.applied == "mixture"))
+    assert n_mix > 0 and "mixture" not in q.applied
+    assert np.all(q.applied[:n_mix] == "grass")
+    np.testing.assert_array_equal(q.applied[n_mix:], p.applied[n_mix:])
     assert set(scores) == {"final_error_m", "mean_error_m", "msde_10", "applied_model_accuracy"}
 
 

@@ -194,9 +194,15 @@ def velocity_step(state: ukf.GaussianState, model: VelocityModel, cmd: np.ndarra
             # the GP mean at every sigma point, its predictive variance at the first one (the
             # state's mean; the noise sigma points sit there), the noise scaled by its standard
             # deviation and pushed through this step's kinematics
-            gp["vw"], gp["var"] = _means_and_var(model, _inputs(X, cmd))
+            # the noise sigma points repeat the mean's state: the GP is evaluated once there
+            same = np.any(W != 0.0, axis=1) & np.all(X[0] == X, axis=1)
+            vw_u, gp["var"] = _means_and_var(model, _inputs(X[~same], cmd))
+            vw = np.empty((X.shape[0], 2))
+            vw[~same] = vw_u
+            vw[same] = vw_u[0]
+            gp["vw"] = vw
             sd = np.sqrt(np.maximum(gp["var"], 1e-12))
-            return _propagate(X, gp["vw"] + W * sd, dt)
+            return _propagate(X, vw + W * sd, dt)
 
         new = ukf.predict(state, transition_aug, noise_cov=_UNIT_NOISE, angles=_ANGLES)
         return new, gp["vw"][0], gp["var"], oor
