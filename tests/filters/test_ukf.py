@@ -51,6 +51,22 @@ def test_augmented_noise_equals_additive_for_linear_noise():
     assert rng is not None
 
 
+@pytest.mark.parametrize("sd", [0.05, 0.1, 0.2])
+def test_augmented_noise_through_a_nonlinear_model(sd):
+    # x' = x + cos(w), w ~ N(0, sd^2): E cos(w) = exp(-sd^2 / 2). With n = 1 + 1 and the default
+    # alpha = 1, kappa = 0 the four sigma points have weight 1/4: two at w = 0, two at
+    # w = +-sqrt(2) sd, so the UKF mean is 0.5 + 0.5 cos(sqrt(2) sd), exact to second order
+    st = ukf.GaussianState(np.array([1.0]), np.array([[0.3]]))
+    out = ukf.predict(st, lambda X, W: X + np.cos(W), noise_cov=np.array([[sd**2]]))
+    assert out.mean[0] == pytest.approx(1.0 + 0.5 + 0.5 * np.cos(np.sqrt(2) * sd), abs=1e-12)
+    assert abs(out.mean[0] - (1.0 + np.exp(-sd**2 / 2))) < sd**4 / 20  # the error is O(sd^4)
+    # covariance: the centre (weight 2 with beta = 2) and the noise points each put the residual
+    # a = (1 - cos(sqrt(2) sd)) / 2 in: 0.3 + 3 a^2; the true value is 0.3 + var(cos w)
+    a = 0.5 * (1 - np.cos(np.sqrt(2) * sd))
+    assert out.cov[0, 0] == pytest.approx(0.3 + 3 * a**2, rel=1e-9)
+    assert abs(out.cov[0, 0] - (0.3 + 0.5 * (1 - np.exp(-sd**2))**2)) < sd**4
+
+
 def test_heading_wraps_and_averages_on_the_circle():
     # a heading just below +pi turning left crosses to -pi: the mean must stay near +-pi, not 0
     st = ukf.GaussianState(np.array([np.pi - 0.02]), np.array([[0.05**2]]))

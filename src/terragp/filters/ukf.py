@@ -6,10 +6,12 @@ filters for probabilistic inference in dynamic state-space models", PhD thesis, 
 wrapped to ``[-pi, pi)`` (the filterpy ``x_mean_fn``/``residual_fn`` hooks, here an index list).
 
 Process noise can be additive (``Q``) or non-additive (``noise_cov``): then the state is augmented
-with the noise, so a non-linear model such as the GP velocity model of seed 001, whose output
-noise feeds the pose in the same step, gets its uncertainty propagated exactly to second order
-(Julier & Uhlmann (2004), "Unscented filtering and nonlinear estimation", Proc. IEEE 92(3), Sec.
-V.B; Ko et al. (2007), "GP-UKF", IROS).
+with the noise (mean ``[m, 0]``, block-diagonal covariance ``diag(P, noise_cov)``), so a non-linear
+model such as the GP velocity model of seed 001, whose output noise feeds the pose in the same
+step, gets that noise pushed through the model itself instead of a linearisation; the mean and
+covariance are then correct to second order in the noise (Julier & Uhlmann (2004), "Unscented
+filtering and nonlinear estimation", Proc. IEEE 92(3), Sec. V.B; Ko et al. (2007), "GP-UKF",
+IROS). :mod:`terragp.motion.pipeline` uses it for the GP's predictive variance.
 """
 
 from __future__ import annotations
