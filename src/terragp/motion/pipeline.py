@@ -22,14 +22,15 @@ Julier & Uhlmann 2004, Sec. V.B): the state is augmented with a standard-normal
     theta' = theta + omega dt,  p' = p + v dt [cos, sin](theta + omega dt / 2)
 
 with ``u(x)`` the eq. (10) inputs of the sigma point's state: the GP mean is evaluated at every
-sigma point and the GP predictive variance (latent variance plus noise) once, at the state's
-mean, which here is the same as evaluating it per sigma point: the augmented covariance is block
-diagonal, so the sigma points that move the state carry ``w = 0`` and those that carry noise sit
-at the state's mean. The noise thus goes through the unicycle kinematics of the same step
-(heading and position non-linearly) and, as ``v_prev, omega_prev``, into the next step's GP
-inputs. ``noise="linearised"`` keeps the former form for comparison: the GP variance at the
-mean as additive noise of ``(v, omega)``, mapped into the pose by the kinematics' Jacobian at the
-mean, ``J var J^T`` (GP-UKF, Ko et al. 2007). Both are checked against Monte Carlo rollouts of
+sigma point (once for the four noise points, which share the mean's state) and the GP
+predictive variance (latent variance plus noise) once, at the state's mean, which here is the
+same as evaluating it per sigma point: the augmented covariance is block diagonal, so the sigma
+points that move the state carry ``w = 0`` and those that carry noise sit at the state's mean.
+The noise thus goes through the unicycle kinematics of the same step (heading and position
+non-linearly) and, as ``v_prev, omega_prev``, into the next step's GP inputs.
+``noise="linearised"`` keeps the former form for comparison: the GP variance at the mean as
+additive noise of ``(v, omega)``, mapped into the pose by the kinematics' Jacobian at the mean,
+``J var J^T`` (GP-UKF, Ko et al. 2007). Both are checked against Monte Carlo rollouts of
 the same GP in :mod:`terragp.evaluation.ukf_monte_carlo`.
 """
 
@@ -192,9 +193,9 @@ def velocity_step(state: ukf.GaussianState, model: VelocityModel, cmd: np.ndarra
     if noise == "augmented":
         def transition_aug(X: np.ndarray, W: np.ndarray) -> np.ndarray:
             # the GP mean at every sigma point, its predictive variance at the first one (the
-            # state's mean; the noise sigma points sit there), the noise scaled by its standard
-            # deviation and pushed through this step's kinematics
-            # the noise sigma points repeat the mean's state: the GP is evaluated once there
+            # state's mean), the noise scaled by its standard deviation and pushed through this
+            # step's kinematics. The noise sigma points repeat the mean's state (block-diagonal
+            # augmented covariance): the GP is evaluated once for them
             same = np.any(W != 0.0, axis=1) & np.all(X[0] == X, axis=1)
             vw_u, gp["var"] = _means_and_var(model, _inputs(X[~same], cmd))
             vw = np.empty((X.shape[0], 2))
