@@ -10,9 +10,14 @@ test drive (about a minute: 100 Hz IMU, 3 Hz commands) through
 * per-command-step latency (GP prediction + UKF) and per-classification latency (FFT, GPC, Bayes
   filter): median and 95th percentile.
 
-Run: ``python benchmarks/motion_pipeline.py [--quick] [--repeats 3]``. Prints a table and a JSON
-line. The paper found the GP approach's run time "a serious issue"; the target here is at least
-100x real time on a 2-core machine.
+Run: ``python benchmarks/motion_pipeline.py [--quick] [--repeats 3] [--noise augmented|linearised]
+[--initial-terrain NAME]``. Prints a table and a JSON line. The paper found the GP approach's run
+time "a serious issue"; the target here is at least 100x real time on a 2-core machine.
+
+``--compare`` replays, interleaved in one process (so under the same machine load), the default
+predictor (augmented sigma points, the prior mixture before the first classification) and the
+former one (``noise="linearised"``, the alphabetically first terrain before the first
+classification), and prints both real-time factors and their ratio.
 """
 
 from __future__ import annotations
@@ -33,6 +38,12 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="300 cases per model instead of 1500")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--noise", default="augmented", choices=["augmented", "linearised"],
+                    help="how the GP variance enters the UKF (default augmented)")
+    ap.add_argument("--initial-terrain", default=None,
+                    help="model before the first classification (default: the prior mixture)")
+    ap.add_argument("--compare", action="store_true",
+                    help="also time the former predictor (linearised, first terrain), interleaved")
     ap.add_argument("--blas-threads", type=int, default=1,
                     help="BLAS threads (1: a robot runs the pipeline on one core; 0: library "
                          "default)")
@@ -71,9 +82,25 @@ def _run(args) -> int:
     cut = np.searchsorted(t_imu, tds.stamp_ns, side="right")
     duration_s = (t_imu[-1] - t_imu[0]) * 1e-9
 
+    configs = {"run": {"noise": args.noise, "initial_terrain": args.initial_terrain}}
+    if args.compare:
+        configs["former"] = {"noise": "linearised", "initial_terrain": str(clf.classes_[0])}
+    other_walls: list[float] = []
     walls, step_lat, cls_lat = [], [], []
     for _ in range(args.repeats):
-        p = DynamicPredictor(clf, models, start=initial_pose_state(*tds.pose_xyt[0]))
+        if args.compare:
+            q = DynamicPredictor(clf, models, start=initial_pose_state(*tds.pose_xyt[0]),
+                                 **configs["former"])
+            lo = 0
+            w0 = time.perf_counter()
+            for k in range(tds.stamp_ns.size - 1):
+                q.add_imu(t_imu[lo : cut[k]], az[lo : cut[k]])
+                lo = cut[k]
+                q.add_command(int(tds.stamp_ns[k]), tds.left[k], tds.right[k])
+            q.add_imu(t_imu[lo:], az[lo:])
+            other_walls.append(time.perf_counter() - w0)
+        p = DynamicPredictor(clf, models, start=initial_pose_state(*tds.pose_xyt[0]),
+                             **configs["run"])
         lo = 0
         w0 = time.perf_counter()
         for k in range(tds.stamp_ns.size - 1):
@@ -107,11 +134,17 @@ def _run(args) -> int:
                                              if cls_lat else None),
         "classification_latency_ms_p95": (round(1e3 * float(np.percentile(cls_lat, 95)), 3)
                                           if cls_lat else None),
+        "noise": args.noise,
+        "initial_terrain": args.initial_terrain or "prior mixture",
         "training_s": round(t_train, 1),
         "blas_threads": args.blas_threads or "default",
         "machine": (f"{platform.machine()}, {os.cpu_count()} CPUs, "
                     f"Python {platform.python_version()}"),
     }
+    if args.compare:
+        ow = float(np.median(other_walls))
+        res["former_real_time_factor"] = round(duration_s / ow, 1)
+        res["wall_ratio_to_former"] = round(wall / ow, 3)
     w = max(len(k) for k in res)
     for k, v in res.items():
         print(f"{k:<{w}}  {v}")
