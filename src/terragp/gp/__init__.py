@@ -19,7 +19,7 @@ from terragp.gp.kernels import (
     WhiteKernel,
     berczi_kernel,
 )
-from terragp.gp.likelihoods import Gaussian, Logistic, Probit
+from terragp.gp.likelihoods import Gaussian, Logistic, Probit, RobustLogistic
 from terragp.gp.means import ConstantMean, LogMean, Mean, ZeroMean
 from terragp.gp.regression import GPRegressor
 
@@ -40,6 +40,7 @@ __all__ = [
     "LogMean",
     "Logistic",
     "Probit",
+    "RobustLogistic",
     "Gaussian",
     "bounded_lbfgs",
 ]

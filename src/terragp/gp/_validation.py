@@ -310,8 +310,22 @@ def _choice(v: Any, where: str, choices: tuple[Any, ...]) -> None:
                                   f"{', '.join(map(repr, choices))}")
 
 
+def _likelihood_name(v: Any, where: str) -> None:
+    """``"logistic"``, ``"probit"`` or ``"robust_logistic[:EPS]"`` (EPS in (0, 1))."""
+    if isinstance(v, str) and v.startswith("robust_logistic"):
+        from terragp.gp.likelihoods import get_likelihood
+
+        try:
+            get_likelihood(v)
+        except ValueError:
+            raise _state_error(where, f"is {v[:40]!r}; expected 'robust_logistic' or "
+                                      "'robust_logistic:EPS' with EPS in (0, 1)") from None
+        return
+    _choice(v, where, ("logistic", "probit", "robust_logistic"))
+
+
 _CLASSIFIER_PARAMS = {
-    "likelihood": lambda v, w: _choice(v, w, ("logistic", "probit")),
+    "likelihood": lambda v, w: _likelihood_name(v, w),
     "optimizer": lambda v, w: _choice(v, w, (None, "fmin_l_bfgs_b")),
     "n_restarts_optimizer": lambda v, w: _integer(v, w, 0, 1000),
     "max_iter_newton": lambda v, w: _integer(v, w, 1, 100_000),

@@ -37,6 +37,7 @@ __all__ = [
     "laplace_binary_at_mode",
     "laplace_binary_lml_gradient",
     "laplace_binary_predict",
+    "positive_W",
     "MulticlassPosterior",
     "laplace_multiclass",
     "laplace_multiclass_at_mode",
@@ -154,6 +155,27 @@ class LaplacePosterior:
     info: dict = field(default_factory=dict)
 
 
+def positive_W(d2: np.ndarray, d3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``W+ = max(-d2 log p, 0)`` and the ``d3`` that goes with it (0 where W is clipped).
+
+    For a log-concave likelihood (logistic, probit) ``W >= 0`` and nothing changes. For a
+    non-log-concave one (:class:`~terragp.gp.likelihoods.RobustLogistic`) ``W < 0`` at points the
+    latent contradicts; ``B = I + W^1/2 K W^1/2`` (RW Alg. 3.1) needs ``W >= 0``. With ``W+`` the
+    Newton step is an ascent direction of ``Psi`` (``K^-1 + W+`` is positive definite; the line
+    search keeps every step an ascent, and the mode, where ``a = grad log p``, is the same),
+    and the Laplace covariance ``(K^-1 + W+)^-1`` is at least as wide as the exact-Hessian one at
+    those points: the approximation drops their negative curvature (GPML's ``infLaplace``
+    instead keeps ``W < 0`` and factorises with an LU). ``dW+/df = -d3`` where ``W > 0`` and 0
+    where it is clipped, which keeps the LML gradient (RW Alg. 5.1, line 9) that of the LML
+    computed with ``W+``.
+    """
+    W = -d2
+    neg = W < 0.0
+    if not np.any(neg):
+        return W, d3
+    return np.where(neg, 0.0, W), np.where(neg, 0.0, d3)
+
+
 def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Likelihood, *,
                    a0: np.ndarray | None = None, tol: float = 1e-10, max_iter: int = 100,
                    solver: str = "auto", cg_tol: float = 1e-9, max_cg: int | None = None,
@@ -206,9 +228,9 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
     it = 0
     while it < max_iter:
         it += 1
-        _, d1, d2, _ = likelihood.derivatives(y, f)
-        W = -d2  # RW Alg. 3.1, line 4
-        sW = np.sqrt(np.maximum(W, 0.0))
+        _, d1, d2, d3 = likelihood.derivatives(y, f)
+        W, _ = positive_W(d2, d3)  # RW Alg. 3.1, line 4 (W+ for a non-log-concave likelihood)
+        sW = np.sqrt(W)
         b = W * (f - m) + d1  # line 6 (with the mean)
         Kb = K @ b
         n_mv += 1
@@ -253,8 +275,8 @@ def laplace_binary_at_mode(K: np.ndarray, y: np.ndarray, m: np.ndarray, likeliho
     ends here, and a saved model is rebuilt here, bit for bit.
     """
     lp, d1, d2, d3 = likelihood.derivatives(y, f_hat)
-    W = -d2
-    sW = np.sqrt(np.maximum(W, 0.0))
+    W, d3 = positive_W(d2, d3)
+    sW = np.sqrt(W)
     L, jitter = factor_B(K, sW)  # line 5 once more, at the mode
     # RW Alg. 3.1, line 10 (a^T (f - m) = (f - m)^T K^-1 (f - m))
     lml = (-0.5 * float(a @ (f_hat - m)) + float(np.sum(lp))

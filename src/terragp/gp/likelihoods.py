@@ -24,7 +24,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import expit, log_expit, log_ndtr, ndtr
 
-__all__ = ["Likelihood", "Logistic", "Probit", "Gaussian", "get_likelihood"]
+__all__ = ["Gaussian", "Likelihood", "Logistic", "Probit", "RobustLogistic", "get_likelihood"]
 
 _SQRT2PI = np.sqrt(2.0 * np.pi)
 
@@ -147,6 +147,72 @@ class Probit(Likelihood):
         return ndtr(np.asarray(mu, dtype=float) / np.sqrt(1.0 + np.maximum(var, 0.0)))
 
 
+class RobustLogistic(Likelihood):
+    """An epsilon-contaminated logistic: ``p(y | f) = eps / 2 + (1 - eps) sigma(y f)``.
+
+    A label is drawn from the logistic model with probability ``1 - eps`` and is a fair coin
+    otherwise (RW sec. 3.9 on robust likelihoods; GPML's ``likMix`` of a logistic and a constant
+    ``likUni``). The latent ``f`` then describes the class of the input, not of its noisy label:
+    a few flipped labels cost at most ``log(2 / eps)`` each instead of growing without bound, so
+    they no longer hold the latent near zero.
+
+    Parameters
+    ----------
+    epsilon : float in (0, 1)
+        Share of labels that carry no information.
+
+    Notes
+    -----
+    With ``s = sigma(y f)``, ``g = s (1 - s)``, ``a = 1 - eps``, ``p = eps/2 + a s`` (y^2 = 1):
+
+    * ``d log p / df = a y g / p``
+    * ``d2 = a g (1 - 2 s) / p - a^2 g^2 / p^2``
+    * ``d3 = a y g ((1 - 2 s)^2 - 2 g) / p - 3 a^2 y g^2 (1 - 2 s) / p^2 + 2 a^3 y g^3 / p^3``
+
+    The likelihood is not log-concave: ``d2 > 0`` (``W < 0``) for points the latent contradicts
+    (``y f`` below about ``log(eps / 2)``). The Laplace code then uses ``W+ = max(W, 0)`` (see
+    :mod:`terragp.gp.inference`).
+
+    ``predict_proba(mu, var)`` is the probability of the **class**, ``int sigma(f) N(f | mu, var)
+    df`` (the noise-free part; what a map of the terrain needs); :meth:`label_proba` is the
+    probability of a noisy label, ``eps / 2 + (1 - eps)`` times it.
+    """
+
+    name = "robust_logistic"
+
+    def __init__(self, epsilon: float = 0.1):
+        epsilon = float(epsilon)
+        if not 0.0 < epsilon < 1.0:
+            raise ValueError(f"epsilon={epsilon} must be in (0, 1)")
+        self.epsilon = epsilon
+
+    def derivatives(self, y, f):
+        eps = self.epsilon
+        a = 1.0 - eps
+        z = y * f
+        s = expit(z)
+        g = s * (1.0 - s)
+        lp = np.logaddexp(np.log(0.5 * eps), np.log(a) + log_expit(z))
+        p = 0.5 * eps + a * s
+        q = a * g / p  # a g / p
+        u = 1.0 - 2.0 * s
+        d1 = y * q
+        d2 = q * u - q * q
+        d3 = y * (q * (u * u - 2.0 * g) - 3.0 * q * q * u + 2.0 * q ** 3)
+        return lp, d1, d2, d3
+
+    def predict_proba(self, mu, var, method="quadrature", n_quadrature=64):
+        return Logistic().predict_proba(mu, var, method=method, n_quadrature=n_quadrature)
+
+    def label_proba(self, mu, var, method="quadrature", n_quadrature=64):
+        """``p(label = +1)``: ``eps / 2 + (1 - eps) int sigma(f) N(f | mu, var) df``."""
+        return 0.5 * self.epsilon + (1.0 - self.epsilon) * self.predict_proba(
+            mu, var, method=method, n_quadrature=n_quadrature)
+
+    def __repr__(self) -> str:
+        return f"RobustLogistic(epsilon={self.epsilon:.3g})"
+
+
 class Gaussian(Likelihood):
     """``p(y | f) = N(y | f, noise_variance)``: Laplace with it is exact regression (tests)."""
 
@@ -169,9 +235,24 @@ class Gaussian(Likelihood):
 
 
 def get_likelihood(likelihood: str | Likelihood) -> Likelihood:
-    """Resolve ``"logistic"`` / ``"probit"`` or pass a :class:`Likelihood` through."""
+    """Resolve ``"logistic"`` / ``"probit"`` / ``"robust_logistic"`` (``epsilon`` 0.1) /
+    ``"robust_logistic:EPS"`` or pass a :class:`Likelihood` through.
+
+    The string form keeps a classifier's constructor parameters JSON-able (model files).
+    """
     if isinstance(likelihood, Likelihood):
         return likelihood
+    if isinstance(likelihood, str) and likelihood.startswith("robust_logistic"):
+        rest = likelihood[len("robust_logistic"):]
+        if rest == "":
+            return RobustLogistic()
+        try:
+            if not rest.startswith(":"):
+                raise ValueError
+            return RobustLogistic(float(rest[1:]))
+        except ValueError:
+            raise ValueError(f"robust likelihood {likelihood!r}: expected 'robust_logistic' or "
+                             "'robust_logistic:EPS' with EPS in (0, 1)") from None
     table = {"logistic": Logistic, "probit": Probit}
     if likelihood not in table:
         raise ValueError(f"likelihood must be one of {sorted(table)} or a Likelihood instance, "
