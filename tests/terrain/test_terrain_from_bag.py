@@ -122,9 +122,19 @@ def test_map_npz_is_consistent(simulated):
         keys = set(z.files)
         g = {k: z[k] for k in z.files}
     assert keys == {"p_untraversable", "p_traversable", "entropy", "elevation", "x_m", "y_m",
-                    "origin_xy_m", "resolution_m", "path_xy", "press_xy", "info"}
+                    "origin_xy_m", "resolution_m", "path_xy", "press_xy", "info",
+                    "p_untraversable_best", "p_untraversable_per_heading", "headings_rad"}
     p = g["p_untraversable"]
     nx, ny = p.shape
+    # issue 10: every heading; p_untraversable is the worst of them, p_..._best the best
+    per, heads = g["p_untraversable_per_heading"], g["headings_rad"]
+    np.testing.assert_allclose(heads, 2 * np.pi * np.arange(8) / 8)
+    assert per.shape == (8, nx, ny)
+    seen = np.isfinite(per).any(axis=0)
+    np.testing.assert_array_equal(np.isfinite(p), seen)
+    np.testing.assert_array_equal(p[seen], np.nanmax(per[:, seen], axis=0))
+    np.testing.assert_array_equal(g["p_untraversable_best"][seen], np.nanmin(per[:, seen], axis=0))
+    assert np.all(g["p_untraversable_best"][seen] <= p[seen])
     assert [nx, ny] == mp["shape"] and g["x_m"].shape == (nx,) and g["y_m"].shape == (ny,)
     ok = np.isfinite(p)
     assert 0.05 < ok.mean() == pytest.approx(mp["coverage"])
@@ -163,7 +173,8 @@ def test_map_bag_types_and_layouts(simulated):
     expect = np.where(np.isfinite(p), np.rint(100 * np.nan_to_num(p)), -1)
     np.testing.assert_array_equal(data, expect)
     gm = msgs[GRIDMAP_TOPIC][1][0]
-    assert list(gm.layers) == ["traversability", "entropy", "elevation"]
+    assert list(gm.layers) == (["traversability", "entropy", "elevation", "traversability_best"]
+                               + [f"traversability_h{k}" for k in range(8)])
     info = gm.info
     assert (info.length_x, info.length_y) == pytest.approx((nx * cell, ny * cell))
     assert (info.pose.position.x, info.pose.position.y) == pytest.approx(
@@ -176,6 +187,13 @@ def test_map_bag_types_and_layouts(simulated):
     back = read_map_bag(mp["bag"])
     np.testing.assert_allclose(back.layers["traversability"], 1.0 - p, rtol=1e-6,
                                equal_nan=True)
+    with np.load(mp["npz"], allow_pickle=False) as z:
+        best, per = z["p_untraversable_best"], z["p_untraversable_per_heading"]
+    np.testing.assert_allclose(back.layers["traversability_best"], 1.0 - best, rtol=1e-6,
+                               equal_nan=True)
+    for k in range(8):
+        np.testing.assert_allclose(back.layers[f"traversability_h{k}"], 1.0 - per[k], rtol=1e-6,
+                                   equal_nan=True)
     assert len(msgs[PATH_TOPIC][1][0].poses) == len(simulated["log"].odometry.stamp_ns)
 
 

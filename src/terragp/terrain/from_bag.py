@@ -27,16 +27,20 @@ while a lock keeps a second command from writing the same folder:
 ``map.npz`` (``numpy.load(..., allow_pickle=False)``), grids indexed ``[ix, iy]``, shape
 (nx, ny), cell ``(ix, iy)`` centred at ``origin_xy_m + (ix + 0.5, iy + 0.5) * resolution_m``
 in ``frame_id``; NaN = unknown:
-    ``p_untraversable``, ``p_traversable`` (``1 - p_untraversable``), ``entropy`` (normalized,
-    in [0, 1]), ``elevation`` (median point height, m), ``x_m`` (nx,), ``y_m`` (ny,) cell
+    ``p_untraversable`` (the worst of the map's headings), ``p_untraversable_best`` (the best
+    heading), ``p_untraversable_per_heading`` (K, nx, ny), ``headings_rad`` (K,), ``p_traversable``
+    (``1 - p_untraversable``), ``entropy`` (normalized, in [0, 1], of ``p_untraversable``),
+    ``elevation`` (median point height, m), ``x_m`` (nx,), ``y_m`` (ny,) cell
     centres, ``origin_xy_m`` (2,), ``resolution_m`` () the cell size, ``path_xy`` (T, 2)
-    odometry path, ``press_xy`` (K, 2) button presses, ``info`` (JSON text: frame, heading,
+    odometry path, ``press_xy`` (K, 2) button presses, ``info`` (JSON text: frame, headings,
     method, model and bag provenance, coverage).
 ``map`` (``map.bag`` for ROS 1)
     :func:`terragp.io.write_map_bag`: ``nav_msgs/OccupancyGrid`` on
-    :data:`terragp.io.MAP_TOPIC`, ``grid_map_msgs/GridMap`` with layers ``traversability``
-    (p traversable), ``entropy``, ``elevation`` on :data:`terragp.io.GRIDMAP_TOPIC`, the driven
-    ``nav_msgs/Path`` on :data:`terragp.io.PATH_TOPIC`.
+    :data:`terragp.io.MAP_TOPIC` (from the worst heading), ``grid_map_msgs/GridMap`` with layers
+    ``traversability`` (p traversable at the worst heading), ``entropy``, ``elevation``,
+    ``traversability_best`` (p traversable at the best heading) and ``traversability_hK`` for
+    each heading ``K`` (``headings_rad[K]``, in ``info``) on :data:`terragp.io.GRIDMAP_TOPIC`,
+    the driven ``nav_msgs/Path`` on :data:`terragp.io.PATH_TOPIC`.
 """
 
 from __future__ import annotations
@@ -58,7 +62,7 @@ from terragp.errors import InputError
 from terragp.logs import DemonstrationLog
 from terragp.terrain.classifiers import REPRESENTATION, check_method
 from terragp.terrain.gravity import interpolate_poses
-from terragp.terrain.maps import TraversabilityMap, map_demonstration
+from terragp.terrain.maps import DEFAULT_N_HEADINGS, TraversabilityMap, map_demonstration
 from terragp.terrain.model import (
     MODEL_KIND,
     TraversabilityModel,
@@ -232,6 +236,9 @@ def _write_map_npz(path: Path, tmap: TraversabilityMap, resolution_m: float,
     with atomic_write(path) as tmp, open(tmp, "wb") as fh:
         np.savez_compressed(
             fh, p_untraversable=p_unt, p_traversable=p_trav,
+            p_untraversable_best=np.asarray(tmap.p_best, dtype=float),
+            p_untraversable_per_heading=np.asarray(tmap.p_per_heading, dtype=float),
+            headings_rad=np.asarray(tmap.headings, dtype=float),
             entropy=np.asarray(tmap.entropy, dtype=float), elevation=tmap.elevation,
             x_m=np.asarray(tmap.x_m, dtype=float), y_m=np.asarray(tmap.y_m, dtype=float),
             origin_xy_m=np.asarray(origin), resolution_m=np.asarray(float(resolution_m)),
@@ -243,14 +250,16 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
                                 force: bool = False, resolution_m: float = 0.5,
                                 extent: tuple[float, float, float, float] | None = None,
                                 heading_rad: float = 0.0, flavour: str = "mcap",
-                                figure: MapFigure | None = None) -> dict:
+                                figure: MapFigure | None = None,
+                                n_headings: int = DEFAULT_N_HEADINGS) -> dict:
     """A traversability map of the area a bag saw, as ``.npz``, a map bag and (with ``figure``)
     a PNG.
 
-    Every cell of a ``resolution_m`` grid over the area is a hypothetical pose (heading
-    ``heading_rad`` in ``odom``); its patch is cut from all clouds of the bag placed by the
-    odometry exactly as the training patches were (the model's own patch settings), and the
-    model gives p(untraversable) and its normalized entropy
+    Every cell of a ``resolution_m`` grid over the area is a hypothetical pose at
+    ``n_headings`` headings (from ``heading_rad`` in ``odom``, every ``2 pi / n_headings``); the
+    map's p(untraversable) is the worst heading's. Each pose's patch is cut from all clouds of
+    the bag placed by the odometry exactly as the training patches were (the model's own patch
+    settings), and the model gives p(untraversable) and its normalized entropy
     (:func:`terragp.terrain.maps.map_demonstration`). Cells without a complete patch are unknown
     (NaN; -1 in the OccupancyGrid). The layouts are in the module docstring.
 
@@ -270,13 +279,15 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
     extent : (xmin, xmax, ymin, ymax), optional
         Area in ``odom``; default the bounding box of all points.
     heading_rad : float
-        Heading of the hypothetical poses.
+        The first heading of the hypothetical poses.
     flavour : {"mcap", "sqlite3", "ros1"}
         Of the map bag.
     figure : callable, optional
         ``figure(tmap, log, out_png, title=method)`` draws ``map.png`` (the CLI passes
         :func:`terragp.evaluation.traversability_plots.traversability_map_figure`); without it
         no PNG is written and ``png`` is None.
+    n_headings : int
+        Headings per cell (default 8).
 
     Returns
     -------
@@ -319,7 +330,8 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
         read_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         tmap = map_demonstration(log, tm, resolution_m=float(resolution_m), extent=extent,
-                                 heading_rad=float(heading_rad), elevation=True)
+                                 heading_rad=float(heading_rad), elevation=True,
+                                 n_headings=n_headings)
         if tmap.x_m.size == 0 or tmap.y_m.size == 0:
             raise InputError(f"the map area is smaller than one cell of {resolution_m} m; lower "
                              "resolution_m or widen the extent")
@@ -327,6 +339,8 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
         res = float(resolution_m)
         origin = (float(tmap.x_m[0] - 0.5 * res), float(tmap.y_m[0] - 0.5 * res))
         info = {"frame_id": log.odometry.frame_id, "heading_rad": float(heading_rad),
+                "headings_rad": [float(v) for v in tmap.headings],
+                "p_untraversable": "worst heading",
                 "method": tm.method, "model_training_data_sha256":
                 tm.header.get("training_data_sha256"), "bag": str(bag),
                 "coverage": tmap.coverage, "layout": "grid[ix, iy]; cell centre = origin_xy_m + "
@@ -339,10 +353,14 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
             figure(tmap, log, stage / "map.png", title=tm.method)
         p_unt = np.asarray(tmap.probability, dtype=float)
         p_trav = np.where(np.isfinite(p_unt), 1.0 - p_unt, np.nan)
+        headings = {"traversability_best": 1.0 - np.asarray(tmap.p_best, dtype=float)}
+        for k, pk in enumerate(tmap.p_per_heading):
+            headings[f"traversability_h{k}"] = 1.0 - np.asarray(pk, dtype=float)
         write_map_bag(stage / bag_name, p_trav, origin_xy_m=origin, resolution_m=res,
                       entropy=tmap.entropy, elevation=tmap.elevation,
                       frame_id=log.odometry.frame_id, stamp_ns=int(log.odometry.stamp_ns[-1]),
-                      driven_path=log.odometry, flavour=flavour, force=False)
+                      driven_path=log.odometry, flavour=flavour, force=False,
+                      extra_layers=headings)
     write_s = time.perf_counter() - t0
     png = str(out / "map.png") if figure is not None else None
     with warnings.catch_warnings():

@@ -1,11 +1,16 @@
 """A traversability map of the whole demonstration area: probability and normalized entropy.
 
 Every cell of a regular grid (cell side ``resolution_m``, as ``nav_msgs/MapMetaData``) over the
-mapped area is a hypothetical robot pose (heading along +x of ``odom``); its cell-height patch is
-cut from all clouds of the log placed by the odometry (:func:`terragp.terrain.global_points`),
-exactly as the training patches are, and a trained classifier gives p(untraversable) and its
-normalized entropy (seed 000, Sec. V). Cells whose patch fails the density threshold are NaN
-(never seen, or seen too sparsely).
+mapped area is a hypothetical robot pose at each of ``n_headings`` headings (default
+:data:`DEFAULT_N_HEADINGS` = 8, ``heading_rad + 2 pi k / K`` in ``odom``); each pose's
+cell-height patch is cut from all clouds of the log placed by the odometry
+(:func:`terragp.terrain.global_points`), exactly as the training patches are (in the robot's
+frame, so the patch turns with the heading), and a trained classifier gives p(untraversable) per
+heading. The map's ``probability`` is the **worst heading** (the largest p among the headings
+with a complete patch: what a conservative costmap needs), ``probability_best`` the best one,
+``probability_per_heading`` all of them; ``entropy`` is the normalized entropy (seed 000, Sec. V)
+of ``probability``. A cell is NaN where no heading has a complete patch (never seen, or seen too
+sparsely). The cost is ``n_headings`` times the patches and predictions of one heading.
 
 * :func:`traversability_map`: points and a classifier -> :class:`TraversabilityMap`;
 * :func:`map_demonstration`: a log and a model file's model -> the map of the area it saw
@@ -34,10 +39,11 @@ from terragp.errors import InputError
 from terragp.logs import DemonstrationLog
 from terragp.terrain.gestalt import gestalt_features
 from terragp.terrain.model import TraversabilityModel
-from terragp.terrain.patches import PatchConfig, extract_patches, global_points
+from terragp.terrain.patches import PatchConfig, extract_patches_at_headings, global_points
 from terragp.terrain.uncertainty import normalized_entropy
 
 __all__ = [
+    "DEFAULT_N_HEADINGS",
     "EXTENT_MARGIN_M",
     "EXTENT_QUANTILE",
     "MAP_CHUNK_CELLS",
@@ -58,6 +64,10 @@ MAP_CHUNK_CELLS = 4096
 EXTENT_QUANTILE = 1e-3
 #: The least widening of the robust bound (m): a stereo camera sees about this far.
 EXTENT_MARGIN_M = 10.0
+#: Headings per map cell (every 45 degrees).
+DEFAULT_N_HEADINGS = 8
+#: Map cells whose patches (at every heading) are cut and predicted together.
+_PATCH_BLOCK = 16384
 
 
 @dataclass(frozen=True)
@@ -69,15 +79,23 @@ class TraversabilityMap:
     x_m, y_m : ndarray of shape (nx,), (ny,)
         Cell centres in ``odom``.
     probability : ndarray of shape (nx, ny)
-        p(untraversable); NaN where no complete patch exists.
+        p(untraversable) at the worst heading (the largest over the headings with a complete
+        patch); NaN where no heading has one.
     entropy : ndarray of shape (nx, ny)
         Normalized entropy of ``probability``.
     heading_rad : float
-        Heading of the hypothetical poses.
+        The first heading of the hypothetical poses (``headings_rad[0]``).
     elevation : ndarray of shape (nx, ny) or None
         Median point height of each cell (m; NaN where too few points), when computed.
     n_points : int
         Finite points the patches were cut from.
+    probability_best : ndarray of shape (nx, ny) or None
+        p(untraversable) at the best heading (the smallest); ``probability`` when None.
+    probability_per_heading : ndarray of shape (K, nx, ny) or None
+        p(untraversable) at each heading (NaN where that heading's patch is incomplete);
+        ``probability[None]`` when None.
+    headings_rad : ndarray of shape (K,) or None
+        The headings in ``odom`` (rad); ``[heading_rad]`` when None.
     """
 
     x_m: np.ndarray
@@ -87,6 +105,26 @@ class TraversabilityMap:
     heading_rad: float = 0.0
     elevation: np.ndarray | None = None
     n_points: int = 0
+    probability_best: np.ndarray | None = None
+    probability_per_heading: np.ndarray | None = None
+    headings_rad: np.ndarray | None = None
+
+    @property
+    def p_best(self) -> np.ndarray:
+        """p(untraversable) at the best heading, (nx, ny)."""
+        return self.probability if self.probability_best is None else self.probability_best
+
+    @property
+    def p_per_heading(self) -> np.ndarray:
+        """p(untraversable) per heading, (K, nx, ny)."""
+        return (self.probability[None] if self.probability_per_heading is None
+                else self.probability_per_heading)
+
+    @property
+    def headings(self) -> np.ndarray:
+        """Headings in ``odom`` (rad), (K,)."""
+        return (np.array([self.heading_rad]) if self.headings_rad is None
+                else np.asarray(self.headings_rad, dtype=float))
 
     @property
     def coverage(self) -> float:
@@ -148,8 +186,9 @@ def traversability_map(points: np.ndarray, predict_proba: Callable[[np.ndarray],
                        representation: str = "height", config: PatchConfig | None = None,
                        resolution_m: float = 0.5,
                        extent: tuple[float, float, float, float] | None = None,
-                       heading_rad: float = 0.0) -> TraversabilityMap:
-    """Predict traversability on a grid.
+                       heading_rad: float = 0.0,
+                       n_headings: int = DEFAULT_N_HEADINGS) -> TraversabilityMap:
+    """Predict traversability on a grid, at ``n_headings`` headings per cell.
 
     Parameters
     ----------
@@ -164,11 +203,14 @@ def traversability_map(points: np.ndarray, predict_proba: Callable[[np.ndarray],
     extent : (xmin, xmax, ymin, ymax), optional
         Default: :func:`map_extent` of the points (their bounding box without stray points).
     heading_rad : float
+        The first heading (rad in ``odom``); the others follow every ``2 pi / n_headings``.
+    n_headings : int
+        Headings per cell (>= 1). ``probability`` is the worst of them.
 
     Raises
     ------
     InputError
-        Bad points, resolution or representation, or a grid of more than
+        Bad points, resolution, representation or ``n_headings``, or a grid of more than
         :data:`MAX_MAP_CELLS` cells.
     """
     cfg = config or PatchConfig()
@@ -183,6 +225,9 @@ def traversability_map(points: np.ndarray, predict_proba: Callable[[np.ndarray],
     if representation not in ("height", "gestalt"):
         raise InputError(f"unknown representation {representation!r}; expected 'height' or "
                          "'gestalt'")
+    if isinstance(n_headings, bool) or not isinstance(n_headings, (int, np.integer)) \
+            or n_headings < 1:
+        raise InputError(f"n_headings={n_headings!r} must be an integer >= 1")
     if extent is None:
         extent = map_extent(P)
     xs, ys = _grid_axes(extent, resolution_m)
@@ -191,15 +236,30 @@ def traversability_map(points: np.ndarray, predict_proba: Callable[[np.ndarray],
     if cfg.height_reference == "pose":
         raise InputError("a map needs PatchConfig(height_reference='support'): map poses have no "
                          "robot height of their own")
-    h, _ = extract_patches(P, pos, np.full(X.size, heading_rad), cfg)
-    ok = np.all(np.isfinite(h), axis=1)
-    prob = np.full(X.size, np.nan)
-    if ok.any():
-        feats = h[ok] if representation == "height" else gestalt_features(h[ok], cfg.cell_size_m)
-        prob[ok] = np.asarray(predict_proba(feats), dtype=float)
-    ent = np.where(np.isfinite(prob), normalized_entropy(np.nan_to_num(prob)), np.nan)
-    return TraversabilityMap(xs, ys, prob.reshape(X.shape), ent.reshape(X.shape), heading_rad,
-                             n_points=int(P.shape[0]))
+    headings = float(heading_rad) + 2.0 * np.pi * np.arange(int(n_headings)) / int(n_headings)
+    per = np.full((headings.size, X.size), np.nan)
+    for a in range(0, X.size, _PATCH_BLOCK):  # a block of cells at a time: bounded memory
+        b = min(a + _PATCH_BLOCK, X.size)
+        h, _ = extract_patches_at_headings(P, pos[a:b], headings, cfg)  # (K, B, n*n)
+        h = h.reshape(-1, h.shape[-1])
+        ok = np.all(np.isfinite(h), axis=1)
+        if ok.any():
+            feats = (h[ok] if representation == "height"
+                     else gestalt_features(h[ok], cfg.cell_size_m))
+            block = np.full(h.shape[0], np.nan)
+            block[ok] = np.asarray(predict_proba(feats), dtype=float)
+            per[:, a:b] = block.reshape(headings.size, b - a)
+    seen = np.any(np.isfinite(per), axis=0)
+    worst = np.full(X.size, np.nan)
+    best = np.full(X.size, np.nan)
+    worst[seen] = np.nanmax(per[:, seen], axis=0)  # the conservative layer
+    best[seen] = np.nanmin(per[:, seen], axis=0)
+    ent = np.where(seen, normalized_entropy(np.nan_to_num(worst)), np.nan)
+    return TraversabilityMap(xs, ys, worst.reshape(X.shape), ent.reshape(X.shape),
+                             float(headings[0]), n_points=int(P.shape[0]),
+                             probability_best=best.reshape(X.shape),
+                             probability_per_heading=per.reshape((headings.size,) + X.shape),
+                             headings_rad=headings)
 
 
 def elevation_grid(points: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, resolution_m: float,
@@ -243,7 +303,8 @@ def elevation_grid(points: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, resolut
 def map_demonstration(log: DemonstrationLog, model: TraversabilityModel, *,
                       resolution_m: float = 0.5,
                       extent: tuple[float, float, float, float] | None = None,
-                      heading_rad: float = 0.0, elevation: bool = False) -> TraversabilityMap:
+                      heading_rad: float = 0.0, elevation: bool = False,
+                      n_headings: int = DEFAULT_N_HEADINGS) -> TraversabilityMap:
     """The traversability map of the area a demonstration saw, with a trained model.
 
     All clouds of ``log``, gravity-aligned and placed by the odometry
@@ -262,7 +323,9 @@ def map_demonstration(log: DemonstrationLog, model: TraversabilityModel, *,
         Area in ``odom``; default :func:`map_extent` of all points and the driven path (the
         bounding box of the points without stray ones).
     heading_rad : float
-        Heading of the hypothetical poses.
+        The first heading of the hypothetical poses.
+    n_headings : int
+        Headings per cell (the map's ``probability`` is the worst).
     elevation : bool
         Also fill ``TraversabilityMap.elevation`` (median point height per cell).
 
@@ -288,7 +351,8 @@ def map_demonstration(log: DemonstrationLog, model: TraversabilityModel, *,
         predict = in_chunks(model.predict_proba, "map cells", MAP_CHUNK_CELLS, "cell")
         tmap = traversability_map(pts, predict, model.representation,
                                   model.patch_config, resolution_m=float(resolution_m),
-                                  extent=extent, heading_rad=float(heading_rad))
+                                  extent=extent, heading_rad=float(heading_rad),
+                                  n_headings=n_headings)
     if not elevation or tmap.x_m.size == 0 or tmap.y_m.size == 0:
         return tmap
     elev = elevation_grid(pts, tmap.x_m, tmap.y_m, float(resolution_m),

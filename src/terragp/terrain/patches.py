@@ -42,6 +42,7 @@ __all__ = [
     "PatchSet",
     "build_patch_set",
     "extract_patches",
+    "extract_patches_at_headings",
     "global_points",
 ]
 
@@ -80,19 +81,55 @@ def extract_patches(points: np.ndarray, position: np.ndarray, yaw: np.ndarray,
     InputError
         If ``points`` is empty or all non-finite, or shapes disagree.
     """
-    cfg = config or PatchConfig()
-    P = _check_points(points)
     pos = np.atleast_2d(np.asarray(position, dtype=float))
     yw = np.atleast_1d(np.asarray(yaw, dtype=float))
     if pos.shape[1] != 3 or yw.shape != (pos.shape[0],):
         raise InputError(f"position must be (P, 3) and yaw (P,), got {pos.shape} and {yw.shape}")
+    h, c = _extract(points, pos, yw[:, None], config or PatchConfig())
+    return h[:, 0], c[:, 0]
+
+
+def extract_patches_at_headings(points: np.ndarray, position: np.ndarray,
+                                headings_rad: np.ndarray, config: PatchConfig | None = None
+                                ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`extract_patches` of every pose at each of ``K`` headings, the points near a pose
+    found once for all its headings (the map's every-heading patches).
+
+    Parameters
+    ----------
+    points : ndarray of shape (M, 3)
+    position : ndarray of shape (P, 3)
+    headings_rad : ndarray of shape (K,)
+        The same headings for every pose.
+    config : PatchConfig, optional
+
+    Returns
+    -------
+    heights, counts : ndarray of shape (K, P, n*n)
+        ``heights[k]`` is ``extract_patches(points, position, full(P, headings_rad[k]))[0]``.
+    """
+    pos = np.atleast_2d(np.asarray(position, dtype=float))
+    hd = np.atleast_1d(np.asarray(headings_rad, dtype=float))
+    if pos.shape[1] != 3 or hd.ndim != 1 or hd.size == 0:
+        raise InputError(f"position must be (P, 3) and headings_rad (K,), got {pos.shape} and "
+                         f"{hd.shape}")
+    h, c = _extract(points, pos, np.broadcast_to(hd, (pos.shape[0], hd.size)),
+                    config or PatchConfig())
+    return np.moveaxis(h, 1, 0), np.moveaxis(c, 1, 0)
+
+
+def _extract(points: np.ndarray, pos: np.ndarray, yw: np.ndarray,
+             cfg: PatchConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Patches (P, K, n*n) of poses ``pos`` (P, 3) at headings ``yw`` (P, K)."""
+    P = _check_points(points)
     if P.shape[0] == 0:
         raise InputError("the cloud holds no finite points (empty or all NaN); check the point "
                          "cloud topic and its fields")
     n, cell, half = cfg.n_cells, cfg.cell_size_m, cfg.half_m
     nn = n * n
-    heights = np.full((pos.shape[0], nn), np.nan)
-    counts = np.zeros((pos.shape[0], nn), dtype=np.int64)
+    n_head = yw.shape[1]
+    heights = np.full((pos.shape[0], n_head, nn), np.nan)
+    counts = np.zeros((pos.shape[0], n_head, nn), dtype=np.int64)
     r = half * np.sqrt(2.0)
     # sort by x once so each pose only scans the points in its x range
     order = np.argsort(P[:, 0], kind="stable")
@@ -105,35 +142,36 @@ def extract_patches(points: np.ndarray, position: np.ndarray, yaw: np.ndarray,
         Q = Q[np.abs(Q[:, 1] - y) < r]
         if Q.shape[0] == 0:
             continue
-        c, s = np.cos(yw[k]), np.sin(yw[k])
         dx, dy = Q[:, 0] - x, Q[:, 1] - y
-        u = c * dx + s * dy  # forward
-        v = -s * dx + c * dy  # left
-        inn = (np.abs(u) < half) & (np.abs(v) < half)
-        if not inn.any():
-            continue
-        i = np.minimum(((u[inn] + half) / cell).astype(np.intp), n - 1)
-        j = np.minimum(((v[inn] + half) / cell).astype(np.intp), n - 1)
-        cid = i * n + j
-        zz = Q[inn, 2]
-        zmin = zz.min()
-        span = zz.max() - zmin + 1e-9
-        zs = zz[np.argsort(cid + 0.999 * (zz - zmin) / span)]  # by cell, then by height
-        cnt = np.bincount(cid, minlength=nn)
-        start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-        ok = cnt >= cfg.min_points_per_cell
-        lo = start[ok] + (cnt[ok] - 1) // 2
-        hi = start[ok] + cnt[ok] // 2
         ref = z - cfg.ground_offset_m
-        heights[k, ok] = 0.5 * (zs[lo] + zs[hi]) - ref  # median of the cell, seed 000 Sec. III-A
-        counts[k] = cnt
+        for t in range(n_head):
+            c, s = np.cos(yw[k, t]), np.sin(yw[k, t])
+            u = c * dx + s * dy  # forward
+            v = -s * dx + c * dy  # left
+            inn = (np.abs(u) < half) & (np.abs(v) < half)
+            if not inn.any():
+                continue
+            i = np.minimum(((u[inn] + half) / cell).astype(np.intp), n - 1)
+            j = np.minimum(((v[inn] + half) / cell).astype(np.intp), n - 1)
+            cid = i * n + j
+            zz = Q[inn, 2]
+            zmin = zz.min()
+            span = zz.max() - zmin + 1e-9
+            zs = zz[np.argsort(cid + 0.999 * (zz - zmin) / span)]  # by cell, then by height
+            cnt = np.bincount(cid, minlength=nn)
+            start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+            ok = cnt >= cfg.min_points_per_cell
+            lo = start[ok] + (cnt[ok] - 1) // 2
+            hi = start[ok] + cnt[ok] // 2
+            heights[k, t, ok] = 0.5 * (zs[lo] + zs[hi]) - ref  # cell median, seed 000 Sec. III-A
+            counts[k, t] = cnt
     if cfg.height_reference == "support":
         ring = np.ones((n, n), dtype=bool)
         ring[1:-1, 1:-1] = False
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rings stay NaN
-            support = np.nanmedian(heights[:, ring.ravel()], axis=1)
-        heights = heights - support[:, None]
+            support = np.nanmedian(heights[:, :, ring.ravel()], axis=2)
+        heights = heights - support[:, :, None]
     return heights, counts
 
 

@@ -92,7 +92,8 @@ def write_map_bag(path: str | Path, traversability: np.ndarray, *,
                   origin_xy_m: tuple[float, float], resolution_m: float,
                   entropy: np.ndarray | None = None, elevation: np.ndarray | None = None,
                   frame_id: str = "odom", stamp_ns: int = 0, driven_path: PoseSeries | None = None,
-                  flavour: str = "mcap", force: bool = False) -> Path:
+                  flavour: str = "mcap", force: bool = False,
+                  extra_layers: dict[str, np.ndarray] | None = None) -> Path:
     """Write a traversability map as one ``nav_msgs/OccupancyGrid`` and one
     ``grid_map_msgs/GridMap`` (and, if given, the driven ``nav_msgs/Path``).
 
@@ -115,6 +116,9 @@ def write_map_bag(path: str | Path, traversability: np.ndarray, *,
         Stamp of the map messages.
     driven_path : PoseSeries, optional
         Written as a ``nav_msgs/Path`` on :data:`PATH_TOPIC`.
+    extra_layers : dict of str to ndarray of shape (nx, ny), optional
+        More GridMap layers, in order, after ``entropy`` and ``elevation`` (e.g. the
+        per-heading probabilities of :func:`terragp.terrain.map_demonstration`).
 
     Topics: :data:`MAP_TOPIC` (OccupancyGrid, latched), :data:`GRIDMAP_TOPIC` (GridMap, latched).
 
@@ -146,7 +150,11 @@ def write_map_bag(path: str | Path, traversability: np.ndarray, *,
         header=header_msg(ts, stamp_ns, frame_id), info=info,
         data=np.ascontiguousarray(occ.T).reshape(-1)))  # data[iy * nx + ix]
 
-    extra = (("entropy", ent), ("elevation", elev))
+    extra = [("entropy", ent), ("elevation", elev)]
+    for name, grid in (extra_layers or {}).items():
+        if name in ("traversability", "entropy", "elevation"):
+            raise ValueError(f"extra layer {name!r} would replace a built-in GridMap layer")
+        extra.append((str(name), _check_grid(str(name), grid, trav.shape)))
     layers = [("traversability", trav)] + [(n, g) for n, g in extra if g is not None]
     dim = t["std_msgs/msg/MultiArrayDimension"]
     arrays = [t["std_msgs/msg/Float32MultiArray"](
