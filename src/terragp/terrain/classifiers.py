@@ -1,4 +1,5 @@
-"""The five terrain-assessment methods of seed 000 (Sec. III-C, V) behind one interface.
+"""The five terrain-assessment methods of seed 000 (Sec. III-C, V), and two robust variants,
+behind one interface.
 
 =====================  ==================  ==============================================
 method                 representation      model
@@ -8,7 +9,16 @@ method                 representation      model
 ``svm_height``         25 cell heights     RBF SVM, Platt probabilities
 ``svm_gestalt``        slope, rough, step  RBF SVM, Platt probabilities
 ``heuristic_gestalt``  slope, rough, step  GESTALT thresholds (found by grid search)
+``gpc_height_robust``  25 cell heights     GPC, robust likelihood, fitted log mean
+``gpc_gestalt_robust`` slope, rough, step  GPC, robust likelihood, fitted log mean
 =====================  ==================  ==============================================
+
+The last two are not the paper's (issue 10): the same prior kernel, an epsilon-contaminated
+logistic likelihood (:class:`terragp.gp.RobustLogistic`, ``epsilon`` = ``params["epsilon"]``,
+default :data:`DEFAULT_ROBUST_EPSILON`) that knows some labels are wrong, and the log mean's
+``theta1, theta2`` fitted to the labels (:func:`fit_log_mean`) unless ``params`` gives them; the
+grid searches ``theta3, theta4`` only. Their ``predict_proba`` is the probability of the
+terrain's class, not of a (noisy) label.
 
 The GPC prior (Sec. III-C): ``m(x) = theta1 log(theta2 ||x||^2)`` and
 ``k(xi, xj) = theta3 exp(-||xi - xj||^2 / (2 theta4)) xi.T xj`` make flat terrain (the origin)
@@ -33,19 +43,29 @@ import numpy as np
 from terragp.errors import InputError
 
 __all__ = [
+    "DEFAULT_ROBUST_EPSILON",
     "METHODS",
+    "PAPER_METHODS",
     "REPRESENTATION",
     "HeuristicGestalt",
     "OriginScaler",
     "ProbabilisticClassifier",
     "TraversabilityClassifier",
     "check_method",
+    "fit_log_mean",
     "make_estimator",
 ]
 
-METHODS = ("gpc_height", "gpc_gestalt", "svm_height", "svm_gestalt", "heuristic_gestalt")
+METHODS = ("gpc_height", "gpc_gestalt", "svm_height", "svm_gestalt", "heuristic_gestalt",
+           "gpc_height_robust", "gpc_gestalt_robust")
 REPRESENTATION = {"gpc_height": "height", "gpc_gestalt": "gestalt", "svm_height": "height",
-                  "svm_gestalt": "gestalt", "heuristic_gestalt": "gestalt"}
+                  "svm_gestalt": "gestalt", "heuristic_gestalt": "gestalt",
+                  "gpc_height_robust": "height", "gpc_gestalt_robust": "gestalt"}
+#: The paper's five methods (seed 000, Fig. 9), in its order.
+PAPER_METHODS = METHODS[:5]
+#: Share of uninformative labels of the ``*_robust`` methods' likelihood when ``params`` has no
+#: ``epsilon`` (:class:`terragp.gp.RobustLogistic`).
+DEFAULT_ROBUST_EPSILON = 0.1
 
 
 def check_method(method: str) -> str:
@@ -142,7 +162,10 @@ def make_estimator(method: str, params: dict, random_state: int = 0,
                        theta1_bounds=tuple(b.get("theta1", (1e-4, 1e3))) if lml else fixed,
                        theta2_bounds=tuple(b.get("theta2", (1e-6, 1e6))) if lml else fixed)
         opt = bounded_lbfgs(int(params.get("maxiter", 50))) if lml else None
-        return GPClassifier(kernel=kern, mean=mean, likelihood="logistic", optimizer=opt,
+        lik = "logistic"
+        if method.endswith("_robust"):
+            lik = f"robust_logistic:{float(params.get('epsilon', DEFAULT_ROBUST_EPSILON)):.17g}"
+        return GPClassifier(kernel=kern, mean=mean, likelihood=lik, optimizer=opt,
                             random_state=random_state)
     if method.startswith("svm"):
         from sklearn.calibration import CalibratedClassifierCV
@@ -157,11 +180,47 @@ def make_estimator(method: str, params: dict, random_state: int = 0,
                             params["step_max_m"])
 
 
+def fit_log_mean(Z: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """``theta1, theta2`` of the log mean fitted to the labels: the ``*_robust`` methods' prior.
+
+    The seed-000 mean ``m(x) = theta1 log(theta2 ||x||^2) = theta1 log ||x||^2 + theta1 log
+    theta2`` is a logistic regression of the label on ``log ||x||^2`` (slope ``theta1``,
+    intercept ``theta1 log theta2``). Fitted so (maximum likelihood, scikit-learn's
+    ``LogisticRegression`` without penalty) it is what the labels say about roughness alone; the
+    GP models what is left, and far from the training patches, where the labels give no
+    evidence, the prediction goes back to it (the grid's ``theta2 <= 0.1`` puts ``m = 0`` at
+    ``||x||^2 >= 10``, beyond most labelled hazards, so unseen rough patches came out near
+    p = 0.5). The slope is floored at 1e-3 (``theta1 > 0``: rougher never means safer).
+
+    Parameters
+    ----------
+    Z : ndarray of shape (N, D)
+        Origin-scaled inputs (:class:`OriginScaler`).
+    y : ndarray of shape (N,) of {0, 1}
+
+    Returns
+    -------
+    theta1, theta2 : float
+    """
+    from sklearn.linear_model import LogisticRegression
+
+    u = np.log(np.maximum(np.einsum("ij,ij->i", Z, Z), 1e-6))[:, None]
+    lr = LogisticRegression(C=np.inf, max_iter=1000).fit(u, np.asarray(y).astype(np.int64))
+    th1 = max(float(lr.coef_[0, 0]), 1e-3)
+    th2 = float(np.clip(np.exp(float(lr.intercept_[0]) / th1), 1e-6, 1e6))
+    return th1, th2
+
+
 def gpc_hyperparameters(est) -> dict:
-    """``theta1..theta4`` of a fitted :class:`terragp.gp.GPClassifier` with the seed-000 prior."""
+    """``theta1..theta4`` of a fitted :class:`terragp.gp.GPClassifier` with the seed-000 prior
+    (and ``epsilon`` with the robust likelihood)."""
     k = est.kernel_
-    return {"theta1": float(est.mean_.theta1), "theta2": float(est.mean_.theta2),
-            "theta3": float(k.k1.k1.constant_value), "theta4": float(k.k1.k2.length_scale) ** 2}
+    out = {"theta1": float(est.mean_.theta1), "theta2": float(est.mean_.theta2),
+           "theta3": float(k.k1.k1.constant_value), "theta4": float(k.k1.k2.length_scale) ** 2}
+    eps = getattr(est.likelihood_, "epsilon", None)
+    if eps is not None:
+        out["epsilon"] = float(eps)
+    return out
 
 
 @dataclass
@@ -212,6 +271,9 @@ class TraversabilityClassifier:
                              "to train; the data holds one class only")
         if self.method.startswith("gpc"):
             self.scaler_ = OriginScaler(per_feature=self.representation == "gestalt").fit(X)
+            if self.method.endswith("_robust") and not ({"theta1", "theta2"} <= set(self.params)):
+                th1, th2 = fit_log_mean(self.scaler_.transform(X), y)
+                self.params = dict(self.params, theta1=th1, theta2=th2)
         self.estimator_ = make_estimator(self.method, self.params, self.random_state, self.lml)
         self.estimator_.fit(self._prep(X), y)
         self.fitted_params_ = (gpc_hyperparameters(self.estimator_) if self.method.startswith("gpc")

@@ -157,6 +157,10 @@ def hyperparameter_grid(method: str, cfg: Any, X: np.ndarray) -> list[dict]:
         ``roughness_max_m``, ``step_max_m``.
     """
     check_method(method)
+    if method.endswith("_robust"):  # theta1, theta2: the fitted log mean (classifiers.py)
+        g = cfg.gpc_grid
+        return [{"theta3": t3, "theta4": t4}
+                for t3, t4 in itertools.product(g["theta3"], g["theta4"])]
     if method.startswith("gpc"):
         g = cfg.gpc_grid
         return [dict(zip(("theta1", "theta2", "theta3", "theta4"), v, strict=True))
@@ -192,8 +196,19 @@ def select_grid(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray, val:
     params : dict
     val_auc : float
         Its validation ROC AUC.
+
+    Notes
+    -----
+    The ``*_robust`` methods are chosen by validation **log loss** of the label probability
+    ``eps / 2 + (1 - eps) p`` (:meth:`terragp.gp.RobustLogistic.label_proba`, a proper score for
+    the noisy labels) instead: ROC AUC ranks and cannot see calibration, and the kernel's
+    amplitude ``theta3 x.x'`` sets how far rough patches' probabilities stay from 0 and 1 (a
+    large ``theta3`` keeps their latent variance large, so ``p`` stays near 0.5 whatever the
+    latent mean; issue 10).
     """
     grid = hyperparameter_grid(method, cfg, X[sel])
+    if method.endswith("_robust"):
+        return _select_robust(method, X, y, sel, val, grid, random_state)
     best, best_auc, best_acc = grid[0], -np.inf, -np.inf
     if method == "heuristic_gestalt":
         for params in grid:
@@ -219,6 +234,24 @@ def select_grid(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray, val:
             auc = roc_auc_or_nan(y[val], clf.predict_proba(X[val]))
         if auc > best_auc:
             best, best_auc = params, auc
+    return best, best_auc
+
+
+def _select_robust(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray,
+                   val: np.ndarray, grid: list[dict], random_state: int) -> tuple[dict, float]:
+    """The grid point of a ``*_robust`` method with the least validation log loss of the
+    label probability (see :func:`select_grid`); returns it with its validation ROC AUC."""
+    best, best_loss, best_auc = grid[0], np.inf, float("nan")
+    for params in progress(grid, f"{method} grid points"):
+        clf = TraversabilityClassifier(method, params, random_state=random_state).fit(
+            X[sel], y[sel])
+        p = clf.predict_proba(X[val])
+        eps = float(clf.fitted_params_.get("epsilon", 0.0))
+        q = np.clip(0.5 * eps + (1.0 - eps) * p, 1e-12, 1.0 - 1e-12)
+        yv = y[val]
+        loss = -float(np.mean(yv * np.log(q) + (1 - yv) * np.log1p(-q)))
+        if loss < best_loss:
+            best, best_loss, best_auc = params, loss, roc_auc_or_nan(yv, p)
     return best, best_auc
 
 
@@ -375,6 +408,8 @@ def select_hyperparameters(method: str, X: np.ndarray, y: np.ndarray, *,
     tr, val = next(iter(skf.split(np.zeros(y.size), y)))
     sel = stratified_subsample(tr, y, int(n_select), as_generator(random_state))
     params, val_auc = select_grid(method, X, y, sel, val, cfg, random_state)
-    return dict(params), {"selection": "grid search on validation ROC AUC",
+    how = ("grid search on validation log loss of the label probability"
+           if method.endswith("_robust") else "grid search on validation ROC AUC")
+    return dict(params), {"selection": how,
                           "validation_roc_auc": float(val_auc), "n_select": int(sel.size),
                           "n_validation": int(val.size)}
