@@ -103,3 +103,29 @@ def test_patches_at_headings_equal_one_heading_at_a_time():
             hk, ck = extract_patches(P, pos, np.full(25, yaw), cfg)
             np.testing.assert_array_equal(h[k], hk)
             np.testing.assert_array_equal(c[k], ck)
+
+
+def test_half_turn_is_the_opposite_heading_patch_and_feeds_the_fit():
+    from terragp.terrain.patches import half_turn
+    from terragp.terrain.training import fit_traversability
+
+    P = _ridge(5, n=20_000)
+    rng = np.random.default_rng(6)
+    pos = np.column_stack([rng.uniform(-3, 3, (20, 2)), np.zeros(20)])
+    yaw = rng.uniform(-np.pi, np.pi, 20)
+    a, _ = extract_patches(P, pos, yaw)
+    b, _ = extract_patches(P, pos, yaw + np.pi)
+    ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+    np.testing.assert_allclose(half_turn(a[ok]), b[ok], atol=1e-9)
+    np.testing.assert_array_equal(half_turn(half_turn(a)), a)
+    H = rng.normal(0, 0.02, (60, 25))
+    H[:15, 20:] += 0.3  # a step in the front row: untraversable
+    y = np.arange(60) < 15
+    params = {"theta1": 1.0, "theta2": 0.1, "theta3": 3.0, "theta4": 1.0}
+    fit = fit_traversability(H, y, "gpc_height", params=params, max_train=None, half_turn=True)
+    assert fit.classifier.estimator_.X_train_.shape[0] == 120 and fit.train_index.size == 60
+    plain = fit_traversability(H, y, "gpc_height", params=params, max_train=None)
+    back = half_turn(H[:15])  # the step now behind the robot: seen only in the augmented fit
+    assert fit.classifier.predict_proba(back).mean() > plain.classifier.predict_proba(back).mean()
+    with pytest.raises(InputError, match="half_turn is for the cell-height methods"):
+        fit_traversability(np.abs(H[:, :3]), y, "gpc_gestalt", params=params, half_turn=True)

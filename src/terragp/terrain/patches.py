@@ -44,6 +44,7 @@ __all__ = [
     "extract_patches",
     "extract_patches_at_headings",
     "global_points",
+    "half_turn",
 ]
 
 
@@ -87,6 +88,16 @@ def extract_patches(points: np.ndarray, position: np.ndarray, yaw: np.ndarray,
         raise InputError(f"position must be (P, 3) and yaw (P,), got {pos.shape} and {yw.shape}")
     h, c = _extract(points, pos, yw[:, None], config or PatchConfig())
     return h[:, 0], c[:, 0]
+
+
+def half_turn(heights: np.ndarray) -> np.ndarray:
+    """Cell-height patches (N, n*n) seen by the robot turned by pi: cell ``(i, j)`` becomes
+    ``(n-1-i, n-1-j)``, i.e. the flattened patch reversed (:func:`extract_patches` at
+    ``yaw + pi``, up to points on cell borders)."""
+    H = np.asarray(heights, dtype=float)
+    if H.ndim != 2:
+        raise InputError(f"heights must be (N, n*n), got shape {H.shape}")
+    return H[:, ::-1].copy()
 
 
 def extract_patches_at_headings(points: np.ndarray, position: np.ndarray,

@@ -33,6 +33,7 @@ from terragp.errors import InputError
 from terragp.terrain.classifiers import REPRESENTATION, TraversabilityClassifier, check_method
 from terragp.terrain.model import save_traversability_model
 from terragp.terrain.patches import PatchSet
+from terragp.terrain.patches import half_turn as half_turn_patches
 from terragp.terrain.selection import (
     check_selection,
     select_hyperparameters,
@@ -81,7 +82,7 @@ def fit_traversability(X: np.ndarray, y: np.ndarray, method: str = "gpc_height",
                        params: dict | None = None, selection: str = "grid",
                        max_train: int | None = 2000, n_select: int = 400,
                        random_state: int = 0, blas_threads: int | None = 1,
-                       selection_config=None) -> TraversabilityFit:
+                       selection_config=None, half_turn: bool = False) -> TraversabilityFit:
     """Choose hyperparameters (unless given) and fit one method on a labelled set.
 
     Parameters
@@ -109,6 +110,14 @@ def fit_traversability(X: np.ndarray, y: np.ndarray, method: str = "gpc_height",
         BLAS threads during the selection and the fit (None: the library default).
     selection_config : SelectionConfig, optional
         Grids and LML settings (default :class:`terragp.terrain.selection.SelectionConfig`).
+    half_turn : bool
+        Cell heights only: fit the final model on the subsample and on its half-turns (each
+        patch with both axes reversed, :func:`terragp.terrain.patches.half_turn`, label kept):
+        what a demonstration's label says of a pose it says of the pose turned by pi when the
+        robot's footprint is symmetric front to back (exact for the simulated robot:
+        tests/terrain/test_headings.py). Twice the points (8 x the O(n^3) fit); GESTALT
+        statistics do not change under a half turn, so there it would only duplicate points and
+        is refused. ``train_index`` stays the subsample.
 
     Returns
     -------
@@ -121,6 +130,9 @@ def fit_traversability(X: np.ndarray, y: np.ndarray, method: str = "gpc_height",
         class only.
     """
     _check_request(method, params, selection, int(n_select))
+    if half_turn and REPRESENTATION[method] != "height":
+        raise InputError(f"half_turn is for the cell-height methods; {method}'s GESTALT "
+                         "statistics do not change under a half turn")
     X = np.asarray(X, dtype=float)
     y = np.asarray(y).astype(np.int64)
     seed = int(random_state)
@@ -134,8 +146,11 @@ def fit_traversability(X: np.ndarray, y: np.ndarray, method: str = "gpc_height",
             params, info = dict(params), {"selection": "given"}
         select_s = time.perf_counter() - t0
         idx = stratified_subsample(np.arange(y.size), y, max_train, as_generator(seed))
+        Xf, yf = X[idx], y[idx]
+        if half_turn:
+            Xf, yf = np.vstack([Xf, half_turn_patches(Xf)]), np.concatenate([yf, yf])
         t0 = time.perf_counter()
-        clf = TraversabilityClassifier(method, params, random_state=seed).fit(X[idx], y[idx])
+        clf = TraversabilityClassifier(method, params, random_state=seed).fit(Xf, yf)
         train_s = time.perf_counter() - t0
     return TraversabilityFit(clf, dict(params), dict(info), idx, select_s, train_s)
 
