@@ -129,3 +129,19 @@ def test_half_turn_is_the_opposite_heading_patch_and_feeds_the_fit():
     assert fit.classifier.predict_proba(back).mean() > plain.classifier.predict_proba(back).mean()
     with pytest.raises(InputError, match="half_turn is for the cell-height methods"):
         fit_traversability(np.abs(H[:, :3]), y, "gpc_gestalt", params=params, half_turn=True)
+
+
+def test_gestalt_map_predicts_each_distinct_row_once():
+    rows = []
+
+    def heuristic(f):
+        rows.append(len(f))
+        return np.clip(f[:, 2] / 0.3, 0, 1)
+
+    m = traversability_map(_ridge(), heuristic, "gestalt", resolution_m=1.0,
+                           extent=(-5, 5, -5, 5))
+    n_seen = int(np.isfinite(m.p_per_heading).sum())
+    assert sum(rows) < 0.5 * n_seen  # headings 90 degrees apart give the same statistics
+    per = m.p_per_heading
+    ok = np.isfinite(per[0]) & np.isfinite(per[2])
+    np.testing.assert_allclose(per[0][ok], per[2][ok], atol=1e-6)

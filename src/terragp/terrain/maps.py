@@ -247,7 +247,7 @@ def traversability_map(points: np.ndarray, predict_proba: Callable[[np.ndarray],
             feats = (h[ok] if representation == "height"
                      else gestalt_features(h[ok], cfg.cell_size_m))
             block = np.full(h.shape[0], np.nan)
-            block[ok] = np.asarray(predict_proba(feats), dtype=float)
+            block[ok] = _predict_distinct(predict_proba, feats)
             per[:, a:b] = block.reshape(headings.size, b - a)
     seen = np.any(np.isfinite(per), axis=0)
     worst = np.full(X.size, np.nan)
@@ -260,6 +260,22 @@ def traversability_map(points: np.ndarray, predict_proba: Callable[[np.ndarray],
                              probability_best=best.reshape(X.shape),
                              probability_per_heading=per.reshape((headings.size,) + X.shape),
                              headings_rad=headings)
+
+
+def _predict_distinct(predict_proba: Callable[[np.ndarray], np.ndarray],
+                      feats: np.ndarray) -> np.ndarray:
+    """``predict_proba(feats)``, each distinct row (to 1e-9) predicted once.
+
+    GESTALT statistics hardly depend on the heading (slope, roughness and step of the same
+    cells; at multiples of 90 degrees the cells are the same, permuted), so of 8 headings about
+    2 give distinct rows: predicting those only cuts the map's cost about 4-fold for the
+    GESTALT methods, and changes a prediction by at most what a 1e-9 change of its input does.
+    """
+    key = np.round(feats, 9)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    if first.size > 0.9 * feats.shape[0]:  # hardly any repeats (cell heights): predict all
+        return np.asarray(predict_proba(feats), dtype=float)
+    return np.asarray(predict_proba(feats[first]), dtype=float)[inverse.ravel()]
 
 
 def elevation_grid(points: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, resolution_m: float,
