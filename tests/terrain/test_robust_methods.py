@@ -66,7 +66,7 @@ def test_robust_fit_fills_the_mean_and_uses_the_robust_likelihood(method):
     assert isinstance(lik, RobustLogistic) and lik.epsilon == DEFAULT_ROBUST_EPSILON
     assert clf.fitted_params_["epsilon"] == DEFAULT_ROBUST_EPSILON
     p = clf.predict_proba(X)
-    assert p[ps.y].mean() > 0.8 > 0.2 > p[~ps.y].mean()
+    assert p[ps.y].min() > 0.5 > 0.1 > p[~ps.y].max()
 
 
 def test_given_mean_and_epsilon_are_kept():

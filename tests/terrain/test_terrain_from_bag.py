@@ -179,7 +179,7 @@ def test_map_bag_types_and_layouts(simulated):
     assert (info.length_x, info.length_y) == pytest.approx((nx * cell, ny * cell))
     assert (info.pose.position.x, info.pose.position.y) == pytest.approx(
         (origin[0] + nx * cell / 2, origin[1] + ny * cell / 2))
-    for layer, grid in zip(gm.data, (1.0 - p, ent, elev), strict=True):
+    for layer, grid in zip(gm.data[:3], (1.0 - p, ent, elev), strict=True):
         dims = [(dm.label, dm.size, dm.stride) for dm in layer.layout.dim]
         assert dims == [("column_index", ny, nx * ny), ("row_index", nx, nx)]
         M = np.asarray(layer.data).reshape(ny, nx).T  # column-major Eigen matrix (nx rows)

@@ -17,9 +17,11 @@ if TYPE_CHECKING:
 __all__ = ["LABELS", "traversability_figures", "traversability_map_figure"]
 
 LABELS = {"gpc_height": "GP Height", "svm_height": "SVM Height", "gpc_gestalt": "GP GESTALT",
-          "svm_gestalt": "SVM GESTALT", "heuristic_gestalt": "Heuristic GESTALT"}
+          "svm_gestalt": "SVM GESTALT", "heuristic_gestalt": "Heuristic GESTALT",
+          "gpc_height_robust": "GP Height robust", "gpc_gestalt_robust": "GP GESTALT robust"}
 _COLORS = {"gpc_height": "tab:blue", "svm_height": "tab:orange", "gpc_gestalt": "tab:green",
-           "svm_gestalt": "tab:red", "heuristic_gestalt": "tab:purple"}
+           "svm_gestalt": "tab:red", "heuristic_gestalt": "tab:purple",
+           "gpc_height_robust": "tab:cyan", "gpc_gestalt_robust": "tab:olive"}
 
 
 def _plt():
