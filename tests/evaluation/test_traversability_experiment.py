@@ -91,9 +91,25 @@ def test_quick_reproduction_end_to_end(tmp_path):
     assert saved["n_patches"] == m["n_patches"] > 300
     assert 0 < saved["n_untraversable"] < saved["n_patches"]
     assert set(saved["timings_s"]) >= {"simulate", "patches", "cross_validation", "map", "total"}
+    mp = saved["map"]
+    keys = ("roc_auc_vs_ground_truth", "average_precision_vs_ground_truth",
+            "brier_vs_ground_truth", "median_p_untraversable_at_untraversable",
+            "median_p_untraversable_at_traversable", "coverage")
+    assert set(mp["per_method"]) == set(METHODS)  # every method's map is drawn and scored
+    for k in METHODS:
+        r = mp["per_method"][k]
+        for key in keys:
+            assert 0.0 <= r[key] <= 1.0, (k, key)
+        assert set(r["roc_auc_vs_ground_truth_by_frame"]) == {"odom", "rigid", "world"}
+        assert r["validation_log_loss"] > 0
+    best = min(METHODS, key=lambda k: mp["per_method"][k]["validation_log_loss"])
+    assert mp["method"] == best  # the recommendation is the validation criterion's choice
+    for key in keys:
+        assert mp[key] == mp["per_method"][best][key]
+    assert "log loss" in mp["recommended_by"] and mp["frames"]["odom"]["shift_max_m"] >= 0
     report = (out / "report.md").read_text()
     for f in ("fig9a_roc.png", "fig9b_pr.png", "fig9c_rejection.png", "fig10_entropy.png",
-              "map.png"):
+              "map.png", "map_reliability.png"):
         assert (out / f).stat().st_size > 1000
         assert f"({f})" in report
     assert "differs from the paper" in report

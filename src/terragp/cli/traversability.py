@@ -62,12 +62,17 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     m = reproduce_traversability(args.out, quick=args.quick, random_state=args.seed,
                                  force=args.force)
-    methods = [k for k in ("gpc_height", "gpc_gestalt", "svm_height", "svm_gestalt",
-                           "heuristic_gestalt") if isinstance(m.get(k), dict)]
+    from terragp.terrain.classifiers import METHODS
+
+    methods = [k for k in METHODS if isinstance(m.get(k), dict)]
+    mp = m["map"]
+    gt = mp.get("roc_auc_vs_ground_truth")
     emit(args, m, f"{_PAPER}: report {args.out}/report.md",
          [("labelled patches", f"{m['n_patches']} ({m['n_untraversable']} untraversable)"),
           *((f"{k} ROC AUC / AP", f"{m[k]['roc_auc']:.3f} / {m[k]['average_precision']:.3f}")
-            for k in methods)])
+            for k in methods),
+          ("map (recommended)", f"{mp['method']}, coverage {100 * mp['coverage']:.0f} %"
+           + (f", ROC AUC vs ground truth {gt:.3f}" if gt is not None else ""))])
     return 0
 
 

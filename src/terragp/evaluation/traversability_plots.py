@@ -14,7 +14,8 @@ if TYPE_CHECKING:
     from terragp.logs import DemonstrationLog
     from terragp.terrain.maps import TraversabilityMap
 
-__all__ = ["LABELS", "traversability_figures", "traversability_map_figure"]
+__all__ = ["LABELS", "map_reliability_figure", "traversability_figures",
+           "traversability_map_figure"]
 
 LABELS = {"gpc_height": "GP Height", "svm_height": "SVM Height", "gpc_gestalt": "GP GESTALT",
           "svm_gestalt": "SVM GESTALT", "heuristic_gestalt": "Heuristic GESTALT"}
@@ -121,42 +122,141 @@ def traversability_figures(per_method: dict, out_dir: str | Path) -> dict:
     return files
 
 
+def _heading_rule(tmap: TraversabilityMap) -> str:
+    """The caption's words for the heading(s) a map's cells were assessed at."""
+    rule = getattr(tmap, "heading_rule", None)
+    if rule:
+        return str(rule)
+    return (f"one heading per cell, {np.degrees(tmap.heading_rad):.0f} deg from +x of odom "
+            "(the robot is assumed to face +x)")
+
+
+def _colorbar(fig, ax, im, label: str, ticks=None, ticklabels=None):
+    """A colour bar exactly as tall as its image axes."""
+    from mpl_toolkits.axes_grid1 import make_axes_locatable
+
+    cax = make_axes_locatable(ax).append_axes("right", size="4.5%", pad=0.08)
+    cb = fig.colorbar(im, cax=cax)
+    if label:
+        cb.set_label(label, fontsize=8)
+    if ticks is not None:
+        cb.set_ticks(ticks)
+        cb.set_ticklabels(ticklabels)
+    cb.ax.tick_params(labelsize=7)
+    return cb
+
+
 def traversability_map_figure(tmap: TraversabilityMap, log: DemonstrationLog,
                               out_png: str | Path, title: str = "",
                               ground_truth: np.ndarray | None = None) -> Path:
-    """Map of p(untraversable) and normalized entropy with the driven (estimated) path and the
-    button presses; a third panel shows the simulator's ground truth when given.
+    """Map of p(untraversable), the simulator's ground truth beside it when given, and the
+    normalized entropy, with the driven path as the odometry estimated it and the button presses.
 
-    The ``figure`` that ``terragp traversability map`` passes to
+    Every axis is in metres of ``odom``; colour bars are as tall as the maps; the legend and the
+    caption (cell size, heading rule, what blank cells mean) sit below the panels. The
+    ``figure`` that ``terragp traversability map`` passes to
     :func:`terragp.terrain.from_bag.map_traversability_from_bag`; returns ``out_png``.
     """
+    from matplotlib.colors import ListedColormap
+
     from terragp.terrain.gravity import interpolate_poses
 
     plt = _plt()
     n = 3 if ground_truth is not None else 2
-    fig, axes = plt.subplots(1, n, figsize=(5.2 * n, 4.8), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.7), squeeze=False)
     axes = axes[0]
-    ext = (tmap.x_m[0], tmap.x_m[-1], tmap.y_m[0], tmap.y_m[-1])
+    res = float(tmap.x_m[1] - tmap.x_m[0]) if tmap.x_m.size > 1 else float("nan")
+    ext = (tmap.x_m[0] - 0.5 * res, tmap.x_m[-1] + 0.5 * res,
+           tmap.y_m[0] - 0.5 * res, tmap.y_m[-1] + 0.5 * res) if np.isfinite(res) else (
+        tmap.x_m[0], tmap.x_m[-1], tmap.y_m[0], tmap.y_m[-1])
     pos = np.asarray(log.odometry.position)
     presses = np.asarray(log.button_stamps_ns)
     pp = interpolate_poses(log.odometry, presses)[0] if presses.size else np.zeros((0, 3))
-    panels = [(tmap.probability, "p(untraversable)", "RdYlGn_r"),
-              (tmap.entropy, "normalized entropy", "magma")]
+    seen = np.isfinite(tmap.probability)
+    panels: list[tuple] = [(tmap.probability, "p(untraversable) of the map", "RdYlGn_r",
+               "p(untraversable)", None, None)]
     if ground_truth is not None:
-        panels.append((np.where(np.isfinite(tmap.probability), ground_truth.astype(float), np.nan),
-                       "simulator ground truth (1 = untraversable)", "RdYlGn_r"))
-    for ax, (img, name, cmap) in zip(axes, panels, strict=True):
+        panels.append((np.where(seen, ground_truth.astype(float), np.nan),
+                       "simulator ground truth (in odom)",
+                       ListedColormap(["#1a9850", "#d73027"]), "",
+                       [0.25, 0.75], ["traversable", "untraversable"]))
+    panels.append((tmap.entropy, "normalized entropy of the map", "magma",
+                   "normalized entropy (0 = sure, 1 = p 0.5)", None, None))
+    for ax, (img, name, cmap, cb_label, ticks, ticklabels) in zip(axes, panels, strict=True):
         im = ax.imshow(img.T, origin="lower", extent=ext, cmap=cmap, vmin=0, vmax=1,
                        interpolation="nearest")
-        ax.plot(pos[:, 0], pos[:, 1], "-", color="deepskyblue", lw=0.7, label="driven path (VO)")
+        ax.plot(pos[:, 0], pos[:, 1], "-", color="deepskyblue", lw=0.8,
+                label="driven path (odometry estimate)")
         if pp.size:
-            ax.plot(pp[:, 0], pp[:, 1], "x", color="k", ms=7, mew=2, label="button press")
-        ax.set(title=name, xlabel="x (m)", ylabel="y (m)")
+            ax.plot(pp[:, 0], pp[:, 1], "x", color="k", ms=7, mew=2,
+                    label="operator's button press")
+        ax.set_title(name, fontsize=10)
+        ax.set(xlabel="x in odom (m)", ylabel="y in odom (m)")
         ax.set_aspect("equal")
-        fig.colorbar(im, ax=ax, fraction=0.046)
-    axes[0].legend(loc="lower left", fontsize=7)
-    fig.suptitle(f"traversability map ({title}; heading +x; blank = not seen densely enough)",
-                 fontsize=9)
+        _colorbar(fig, ax, im, cb_label, ticks, ticklabels)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.suptitle(f"traversability map: {title}" if title else "traversability map", fontsize=11)
+    caption = (f"Cells of {res:.2f} m, in the odometry frame (odom). Heading: "
+               f"{_heading_rule(tmap)}. Blank: the cell's patch was not seen densely enough."
+               + (" Ground truth: the simulator's, brought into odom through the estimated "
+                  "trajectory." if ground_truth is not None else ""))
+    fig.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.01, 0.04), ncol=2,
+               fontsize=8, frameon=False)
+    fig.text(0.01, 0.012, caption, fontsize=7.5, ha="left", va="bottom")
+    fig.tight_layout(rect=(0, 0.13, 1, 0.96))
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return Path(out_png)
+
+
+def map_reliability_figure(probabilities: dict[str, np.ndarray], ground_truth: np.ndarray,
+                           out_png: str | Path, recommended: str | None = None,
+                           n_bins: int = 10) -> Path:
+    """Reliability diagram of map probabilities against the ground truth of the cells.
+
+    Top: for each method, the share of truly untraversable cells in each of ``n_bins``
+    equal-width bins of p(untraversable), at the bins' mean p (a calibrated map lies on the
+    diagonal). Bottom: cells per bin (log scale). Only cells with a prediction count.
+
+    Parameters
+    ----------
+    probabilities : dict
+        ``method -> (nx, ny)`` map probabilities.
+    ground_truth : ndarray of shape (nx, ny), bool
+        1 = untraversable, in the map's frame.
+    out_png : str or Path
+    recommended : str, optional
+        Drawn thicker.
+    n_bins : int
+
+    Returns
+    -------
+    Path
+    """
+    plt = _plt()
+    g = np.asarray(ground_truth, dtype=bool).ravel()
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    fig, (ax, axh) = plt.subplots(2, 1, figsize=(6.8, 6.4), sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 1.3]})
+    ax.plot([0, 1], [0, 1], ":", color="grey", lw=1, label="calibrated")
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    for m, prob in probabilities.items():
+        p = np.asarray(prob, dtype=float).ravel()
+        ok = np.isfinite(p)
+        b = np.clip(np.digitize(p[ok], edges[1:-1]), 0, n_bins - 1)
+        cnt = np.bincount(b, minlength=n_bins)
+        mean_p = np.bincount(b, weights=p[ok], minlength=n_bins) / np.maximum(cnt, 1)
+        frac = np.bincount(b, weights=g[ok].astype(float), minlength=n_bins) / np.maximum(cnt, 1)
+        has = cnt > 0
+        lw = 2.6 if m == recommended else 1.2
+        name = LABELS.get(m, m) + (" (recommended)" if m == recommended else "")
+        ax.plot(mean_p[has], frac[has], "o-", ms=4, lw=lw, color=_COLORS.get(m), label=name)
+        axh.step(centres, np.where(cnt > 0, cnt, np.nan), where="mid", color=_COLORS.get(m),
+                 lw=lw)
+    ax.set(ylabel="share of cells truly untraversable", xlim=(0, 1), ylim=(-0.02, 1.02),
+           title="map reliability against the simulator's ground truth")
+    axh.set(xlabel="map p(untraversable) (bins of 0.1)", ylabel="cells per bin", yscale="log")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
     fig.savefig(out_png, dpi=110)
     plt.close(fig)

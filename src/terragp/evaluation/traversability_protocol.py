@@ -287,9 +287,18 @@ def summarize_lml(cv: dict) -> dict:
 
 
 def median_hyperparameters(per_fold: list[dict]) -> dict:
-    """Geometric median over folds of each hyperparameter (``exp(median(log))``)."""
-    keys = per_fold[0].keys()
-    return {k: float(np.exp(np.median(np.log([p[k] for p in per_fold])))) for k in keys}
+    """Median over folds of each hyperparameter: geometric (``exp(median(log))``) for positive
+    numbers, arithmetic for other numbers, the most frequent value (first seen on ties) for
+    anything else (a string or a flag a method may take)."""
+    out: dict = {}
+    for k in per_fold[0]:
+        vals = [p[k] for p in per_fold]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+            a = np.asarray(vals, dtype=float)
+            out[k] = float(np.exp(np.median(np.log(a))) if np.all(a > 0) else np.median(a))
+        else:
+            out[k] = max(vals, key=lambda v: sum(w == v for w in vals))
+    return out
 
 
 def patch_set_summary(ps: PatchSet) -> dict:

@@ -167,15 +167,7 @@ def write_report(path: str | Path, metrics: dict, figs: dict) -> Path:
         L.append("")
         L.append("The results table uses the grid selection for every method (the paper's "
                  "protocol).\n")
-    mp = metrics["map"]
-    L.append("## Traversability map\n")
-    gt = mp.get("roc_auc_vs_ground_truth")
-    L.append(f"`{mp['method']}` trained on {mp['n_train']} patches of the whole set; "
-             f"{100 * mp['coverage']:.0f} % of the arena's cells have a complete patch"
-             + (f"; ROC AUC of the map against the ground truth of the cells: {gt:.3f}"
-                if gt else "")
-             + ".\n")
-    L.append(f"![map]({figs['map']})\n")
+    _map_section(L, metrics["map"], figs)
     L.append("## Where this differs from the paper\n")
     L.append(f"- Ranking by ROC AUC here: {_ranking(metrics, 'roc_auc', methods)}; by average "
              f"precision: {_ranking(metrics, 'average_precision', methods)}. The paper: "
@@ -207,3 +199,63 @@ def write_report(path: str | Path, metrics: dict, figs: dict) -> Path:
     p = Path(path)
     p.write_text("\n".join(L))
     return p
+
+
+def _map_section(L: list[str], mp: dict, figs: dict) -> None:
+    """The map section: every method's map against the ground truth and the recommendation."""
+    L.append("## Traversability map\n")
+    pm = mp.get("per_method", {mp["method"]: mp})
+    L.append(f"Every method is trained on {mp['n_train']} patches of the whole set (its "
+             "hyperparameters: the median over the protocol's folds) and maps the arena. "
+             f"Recommended: **`{mp['method']}`**, by {mp.get('recommended_by', 'n/a')}.\n")
+    scored = "roc_auc_vs_ground_truth" in mp
+    if scored:
+        L.append("| method | validation log loss | validation ROC AUC | map ROC AUC vs GT | "
+                 "AP vs GT | Brier vs GT | median p at untraversable | median p at traversable "
+                 "| coverage | map s |")
+        L.append("|---|---|---|---|---|---|---|---|---|---|")
+        for m, r in pm.items():
+            star = " (recommended)" if m == mp["method"] else ""
+            L.append(f"| `{m}`{star} | {_fmt(r.get('validation_log_loss'))} | "
+                     f"{_fmt(r.get('validation_roc_auc'))} | "
+                     f"{_fmt(r['roc_auc_vs_ground_truth'])} | "
+                     f"{_fmt(r['average_precision_vs_ground_truth'])} | "
+                     f"{_fmt(r['brier_vs_ground_truth'])} | "
+                     f"{_fmt(r['median_p_untraversable_at_untraversable'], 2)} | "
+                     f"{_fmt(r['median_p_untraversable_at_traversable'], 2)} | "
+                     f"{100 * r['coverage']:.0f} % | {_fmt(r.get('map_s'), 1)} |")
+        L.append("")
+        L.append("Validation columns: the protocol's pooled test folds against the demonstration "
+                 "labels (what the recommendation reads). GT columns: the simulator's ground truth "
+                 f"of the {pm[mp['method']]['n_cells']} mapped cells "
+                 f"({pm[mp['method']]['n_cells_untraversable']} untraversable), brought into the "
+                 "map's odometry frame: " + str(mp.get("ground_truth_frame")) + ".\n")
+        fr = mp.get("frames", {})
+        if fr.get("odom"):
+            o = fr["odom"]
+            L.append(f"Frames: the cells move by {o['shift_median_m']:.2f} m (median; at most "
+                     f"{o['shift_max_m']:.2f} m) from odom into the world; the rigid alignment "
+                     f"of the trajectory leaves {o['rigid']['rms_m']:.2f} m rms. Map ROC AUC vs "
+                     "GT in the three frames (odom through the trajectory / one rigid alignment "
+                     "/ odom taken as world): " + ", ".join(
+                         f"`{m}` " + " / ".join(_fmt(r['roc_auc_vs_ground_truth_by_frame'][f])
+                                                for f in ("odom", "rigid", "world"))
+                         for m, r in pm.items()) + ".\n")
+        ev = mp.get("label_evidence")
+        if ev:
+            near = ev.get("share_hazard_cells_with_labels_nearby", float("nan"))
+            said = ev.get("label_untraversable_share_near_hazard_cells", float("nan"))
+            L.append(f"Labels at the hazards: {ev['truly_untraversable_patches']} labelled patches "
+                     "are truly untraversable, "
+                     f"{100 * ev['share_of_them_labelled_untraversable']:.0f} % of them labelled "
+                     "so; "
+                     f"{100 * ev['share_of_untraversable_labels_truly_so']:.0f} % of the "
+                     "untraversable labels are truly untraversable. Of the truly untraversable "
+                     "map cells, "
+                     f"{100 * near:.0f} % have a labelled patch within {ev['radius_m']} m, and "
+                     f"{100 * said:.0f} % of those patches say untraversable.\n")
+    else:
+        L.append(f"{100 * mp['coverage']:.0f} % of the cells have a complete patch.\n")
+    L.append(f"![map]({figs['map']})\n")
+    if "map_reliability" in figs:
+        L.append(f"![map reliability]({figs['map_reliability']})\n")

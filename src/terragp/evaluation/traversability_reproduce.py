@@ -4,10 +4,14 @@
 simulate (:func:`terragp.sim.simulate_demonstration`), build the labelled patches with the
 simulator's ground truth (:func:`terragp.terrain.build_patch_set` with
 :func:`terragp.sim.arena_from_log`), run the 10-fold protocol
-(:mod:`terragp.evaluation.traversability_protocol`), train the map model
-(:func:`terragp.terrain.training.fit_traversability`) and score its map against the arena, then
-write ``metrics.json``, the figures (:mod:`terragp.evaluation.traversability_plots`) and
-``report.md`` (:mod:`terragp.evaluation.traversability_report`).
+(:mod:`terragp.evaluation.traversability_protocol`), train every method's map model
+(:func:`terragp.terrain.training.fit_traversability`, the median fold hyperparameters) and score
+each map against the arena's ground truth brought into the map's odometry frame
+(:mod:`terragp.evaluation.traversability_mapscore`; ``metrics.json`` key
+``map.per_method.<method>``), recommend one on the protocol's out-of-fold predictions (never the
+ground truth; its scores at the top level of ``map``), then write ``metrics.json``, the figures
+(:mod:`terragp.evaluation.traversability_plots`) and ``report.md``
+(:mod:`terragp.evaluation.traversability_report`).
 
 The stage functions serve the CLI on a user's own files: :func:`build_patches` (``patches``),
 :func:`evaluate_model` (``evaluate``), :func:`draw_map` (``map --log``). Training is
@@ -24,7 +28,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sklearn.metrics import roc_auc_score
 
 from terragp._outdir import atomic_write, check_output_file, prepare_output_dir
 from terragp._progress import in_chunks, stage
@@ -32,6 +35,14 @@ from terragp._threads import limit_blas_threads
 from terragp.errors import InputError
 from terragp.evaluation import traversability_plots as plots
 from terragp.evaluation.classification import classification_summary
+from terragp.evaluation.traversability_mapscore import (
+    FRAMES,
+    RECOMMEND_CRITERION,
+    ground_truth_map,
+    label_evidence,
+    map_scores,
+    recommend_method,
+)
 from terragp.evaluation.traversability_protocol import (
     ExperimentConfig,
     cross_validate,
@@ -167,7 +178,9 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
     ----------
     out_dir : path
         Gets ``report.md``, ``metrics.json``, ``fig9a_roc.png``, ``fig9b_pr.png``,
-        ``fig9c_rejection.png``, ``fig10_entropy.png``, ``map.png``.
+        ``fig9c_rejection.png``, ``fig10_entropy.png``, ``map.png`` (the recommended method's
+        map beside the ground truth) and ``map_reliability.png`` (every method's map against the
+        ground truth).
     quick : bool
         A 20 m arena and a 45 m drive (about a minute end to end).
     random_state : int
@@ -199,12 +212,17 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
     agg = summarize_folds(cv)
     lml = summarize_lml(cv)
     with stage("map", timings), limit_blas_threads(config.blas_threads):
-        tmap, map_info, gt_map = _map_stage(log, ps, arena, agg, config, seed)
+        maps, map_info, gt_map = _map_stage(log, ps, arena, agg, cv, config, seed)
     with stage("figures", timings):
         figs = plots.traversability_figures(cv["per_method"], out)
-        plots.traversability_map_figure(tmap, log, out / "map.png", title=map_info["method"],
+        plots.traversability_map_figure(maps[map_info["method"]], log, out / "map.png",
+                                        title=f"{map_info['method']} (recommended)",
                                         ground_truth=gt_map)
         figs["map"] = "map.png"
+        if gt_map is not None:
+            figs["map_reliability"] = plots.map_reliability_figure(
+                {m: t.probability for m, t in maps.items()}, gt_map, out / "map_reliability.png",
+                recommended=map_info["method"]).name
     timings["total"] = time.perf_counter() - t_all
     metrics: dict = {m: {k: v for k, v in agg[m].items() if k != "params_per_fold"}
                      for m in agg}
@@ -237,35 +255,61 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
 _MAP_CHUNK = MAP_CHUNK_CELLS  # map cells per predict_proba call (a progress step)
 
 
-def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: dict,
-               config: ExperimentConfig, seed: int) -> tuple[TraversabilityMap, dict,
-                                                             np.ndarray | None]:
-    """The map model (median GPC-height hyperparameters, the whole set), its map over the arena
-    and the map's ROC AUC against the arena's ground truth of each cell."""
+def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: dict, cv: dict,
+               config: ExperimentConfig, seed: int
+               ) -> tuple[dict[str, TraversabilityMap], dict, np.ndarray | None]:
+    """The map of every method (median fold hyperparameters, the whole set) over the arena,
+    scored against the arena's ground truth brought into the map's odometry frame
+    (:func:`terragp.evaluation.traversability_mapscore.ground_truth_map`); the recommended
+    method is chosen on the protocol's out-of-fold predictions alone
+    (:func:`~terragp.evaluation.traversability_mapscore.recommend_method`)."""
     pts = global_points(log)
-    params = (median_hyperparameters(agg["gpc_height"]["params_per_fold"])
-              if "gpc_height" in agg else None)
-    map_method = "gpc_height" if params else config.methods[0]
-    if params is None:
-        params = agg[map_method]["params_per_fold"][0]
-    rep = REPRESENTATION[map_method]
-    fit = fit_traversability(ps.features(rep), ps.y, map_method, params=params,
-                             max_train=config.max_train, random_state=seed,
-                             blas_threads=config.blas_threads)
+    methods = [m for m in config.methods if m in agg]
+    best, validation = recommend_method({m: cv["per_method"][m] for m in methods})
     h = arena.half_extent_m if arena is not None else None
     extent = (-h, h, -h, h) if h else None
-    predict = in_chunks(fit.classifier.predict_proba, "map cells", _MAP_CHUNK, "cell")
-    tmap = traversability_map(pts, predict, rep, resolution_m=config.map_resolution_m,
-                              extent=extent)
-    map_info = {"method": map_method, "params": params, "coverage": tmap.coverage,
-                "n_train": int(fit.train_index.size)}
-    gt_map = None
-    if arena is not None:
-        Xg, Yg = np.meshgrid(tmap.x_m, tmap.y_m, indexing="ij")
-        gt_map = ~arena.assess(Xg.ravel(), Yg.ravel(), np.zeros(Xg.size)).traversable
-        gt_map = gt_map.reshape(Xg.shape)
-        ok = np.isfinite(tmap.probability)
-        if ok.any() and np.unique(gt_map[ok]).size == 2:
-            map_info["roc_auc_vs_ground_truth"] = float(
-                roc_auc_score(gt_map[ok], tmap.probability[ok]))
-    return tmap, map_info, gt_map
+    scored = arena is not None and log.ground_truth is not None
+    maps: dict[str, TraversabilityMap] = {}
+    per_method: dict[str, dict] = {}
+    gt: dict[str, np.ndarray] = {}
+    frame_info: dict = {}
+    evidence: dict = {}
+    for m in methods:
+        params = median_hyperparameters(agg[m]["params_per_fold"])
+        rep = REPRESENTATION[m]
+        t0 = time.perf_counter()
+        fit = fit_traversability(ps.features(rep), ps.y, m, params=params,
+                                 max_train=config.max_train, random_state=seed,
+                                 blas_threads=config.blas_threads)
+        t1 = time.perf_counter()
+        predict = in_chunks(fit.classifier.predict_proba, f"map cells ({m})", _MAP_CHUNK, "cell")
+        tmap = traversability_map(pts, predict, rep, resolution_m=config.map_resolution_m,
+                                  extent=extent)
+        t2 = time.perf_counter()
+        maps[m] = tmap
+        if scored and not gt:
+            for frame in FRAMES:
+                gt[frame], frame_info[frame] = ground_truth_map(
+                    arena, log, tmap.x_m, tmap.y_m, config.map_resolution_m,
+                    tmap.heading_rad, frame=frame)
+        r: dict = ({"coverage": tmap.coverage} if not scored
+                   else map_scores(tmap.probability, gt["odom"]))
+        if scored:
+            r["roc_auc_vs_ground_truth_by_frame"] = {
+                f: map_scores(tmap.probability, gt[f])["roc_auc_vs_ground_truth"] for f in FRAMES}
+            ev = label_evidence(ps.position[:, :2], ps.y, ps.gt_untraversable, tmap.x_m,
+                                tmap.y_m, tmap.probability, gt["odom"],
+                                radius_m=config.map_resolution_m)
+            r.update({k: ev.pop(k) for k in list(ev) if k.startswith("median_p_hazard")})
+            evidence = ev
+        r.update({"params": params, "n_train": int(fit.train_index.size),
+                  **validation[m], "train_s": t1 - t0, "map_s": t2 - t1})
+        per_method[m] = r
+    map_info = {"method": best, **per_method[best],
+                "recommended_by": RECOMMEND_CRITERION,
+                "ground_truth_frame": ("odom: each cell through the odometry-to-world transforms "
+                                       "of the clouds whose points fall in it (weighted by "
+                                       "points); cells without points: the rigid alignment"
+                                       if scored else None),
+                "frames": frame_info, "label_evidence": evidence, "per_method": per_method}
+    return maps, map_info, gt.get("odom")
