@@ -109,7 +109,7 @@ def test_quick_reproduction_end_to_end(tmp_path):
     assert "log loss" in mp["recommended_by"] and mp["frames"]["odom"]["shift_max_m"] >= 0
     report = (out / "report.md").read_text()
     for f in ("fig9a_roc.png", "fig9b_pr.png", "fig9c_rejection.png", "fig10_entropy.png",
-              "map.png", "map_reliability.png"):
+              "map.png", "map_reliability.png", "maps_per_method.png"):
         assert (out / f).stat().st_size > 1000
         assert f"({f})" in report
     assert "differs from the paper" in report

@@ -14,7 +14,8 @@ if TYPE_CHECKING:
     from terragp.logs import DemonstrationLog
     from terragp.terrain.maps import TraversabilityMap
 
-__all__ = ["LABELS", "map_reliability_figure", "traversability_figures",
+__all__ = ["LABELS", "map_reliability_figure", "maps_per_method_figure",
+           "traversability_figures",
            "traversability_map_figure"]
 
 LABELS = {"gpc_height": "GP Height", "svm_height": "SVM Height", "gpc_gestalt": "GP GESTALT",
@@ -259,5 +260,58 @@ def map_reliability_figure(probabilities: dict[str, np.ndarray], ground_truth: n
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
     fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return Path(out_png)
+
+
+def maps_per_method_figure(maps: dict[str, TraversabilityMap], log: DemonstrationLog,
+                           out_png: str | Path, ground_truth: np.ndarray | None = None,
+                           scores: dict | None = None, recommended: str | None = None) -> Path:
+    """Every method's p(untraversable) map side by side (one colour bar), the ground truth last.
+
+    ``scores[m]["roc_auc_vs_ground_truth"]`` goes into each panel's title when given.
+    """
+    from matplotlib.colors import ListedColormap
+
+    plt = _plt()
+    names = list(maps)
+    n = len(names) + (ground_truth is not None)
+    ncol = min(n, 3)
+    nrow = int(np.ceil(n / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.3 * ncol, 4.0 * nrow + 0.6), squeeze=False)
+    pos = np.asarray(log.odometry.position)
+    first = maps[names[0]]
+    res = float(first.x_m[1] - first.x_m[0]) if first.x_m.size > 1 else 0.0
+    ext = (first.x_m[0] - 0.5 * res, first.x_m[-1] + 0.5 * res,
+           first.y_m[0] - 0.5 * res, first.y_m[-1] + 0.5 * res)
+    im = None
+    for ax, m in zip(axes.ravel(), names + (["gt"] if ground_truth is not None else []),
+                     strict=False):
+        if m == "gt":
+            seen = np.isfinite(first.probability)
+            ax.imshow(np.where(seen, ground_truth.astype(float), np.nan).T, origin="lower",
+                      extent=ext, cmap=ListedColormap(["#1a9850", "#d73027"]), vmin=0, vmax=1,
+                      interpolation="nearest")
+            ax.set_title("simulator ground truth (in odom; red = untraversable)", fontsize=9)
+        else:
+            im = ax.imshow(maps[m].probability.T, origin="lower", extent=ext, cmap="RdYlGn_r",
+                           vmin=0, vmax=1, interpolation="nearest")
+            auc = (scores or {}).get(m, {}).get("roc_auc_vs_ground_truth")
+            ax.set_title(LABELS.get(m, m) + (" (recommended)" if m == recommended else "")
+                         + (f"\nmap ROC AUC vs ground truth {auc:.3f}" if auc is not None else ""),
+                         fontsize=9)
+        ax.plot(pos[:, 0], pos[:, 1], "-", color="deepskyblue", lw=0.5)
+        ax.set(xlabel="x in odom (m)", ylabel="y in odom (m)")
+        ax.set_aspect("equal")
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    fig.tight_layout(rect=(0, 0.05, 0.93, 1))
+    if im is not None:
+        cax = fig.add_axes((0.94, 0.15, 0.015, 0.7))
+        cb = fig.colorbar(im, cax=cax)
+        cb.set_label("p(untraversable)", fontsize=8)
+    fig.text(0.01, 0.01, "Light blue: the driven path as the odometry estimated it. Cells of "
+             f"{res:.2f} m; blank: not seen densely enough.", fontsize=8)
+    fig.savefig(out_png, dpi=100)
     plt.close(fig)
     return Path(out_png)

@@ -257,5 +257,7 @@ def _map_section(L: list[str], mp: dict, figs: dict) -> None:
     else:
         L.append(f"{100 * mp['coverage']:.0f} % of the cells have a complete patch.\n")
     L.append(f"![map]({figs['map']})\n")
+    if "maps_per_method" in figs:
+        L.append(f"![every method's map]({figs['maps_per_method']})\n")
     if "map_reliability" in figs:
         L.append(f"![map reliability]({figs['map_reliability']})\n")

@@ -179,8 +179,8 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
     out_dir : path
         Gets ``report.md``, ``metrics.json``, ``fig9a_roc.png``, ``fig9b_pr.png``,
         ``fig9c_rejection.png``, ``fig10_entropy.png``, ``map.png`` (the recommended method's
-        map beside the ground truth) and ``map_reliability.png`` (every method's map against the
-        ground truth).
+        map beside the ground truth), ``maps_per_method.png`` (every method's map) and
+        ``map_reliability.png`` (every method's map against the ground truth).
     quick : bool
         A 20 m arena and a 45 m drive (about a minute end to end).
     random_state : int
@@ -219,6 +219,9 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
                                         title=f"{map_info['method']} (recommended)",
                                         ground_truth=gt_map)
         figs["map"] = "map.png"
+        figs["maps_per_method"] = plots.maps_per_method_figure(
+            maps, log, out / "maps_per_method.png", ground_truth=gt_map,
+            scores=map_info["per_method"], recommended=map_info["method"]).name
         if gt_map is not None:
             figs["map_reliability"] = plots.map_reliability_figure(
                 {m: t.probability for m, t in maps.items()}, gt_map, out / "map_reliability.png",
