@@ -287,7 +287,7 @@ def maps_per_method_figure(maps: dict[str, TraversabilityMap], log: Demonstratio
     im = None
     for ax, m in zip(axes.ravel(), names + (["gt"] if ground_truth is not None else []),
                      strict=False):
-        if m == "gt":
+        if m == "gt" and ground_truth is not None:
             seen = np.isfinite(first.probability)
             ax.imshow(np.where(seen, ground_truth.astype(float), np.nan).T, origin="lower",
                       extent=ext, cmap=ListedColormap(["#1a9850", "#d73027"]), vmin=0, vmax=1,
