@@ -106,6 +106,25 @@ def test_ground_truth_map_in_odom_undoes_the_offset_and_world_does_not():
         ground_truth_map(_HalfPlane(), no_truth, xs, ys, 0.5)
 
 
+class _SlopeAlongX:
+    """Ground truth: untraversable only when the robot faces +-x (|cos yaw| > 0.9)."""
+
+    def assess(self, x, y, yaw):
+        return SimpleNamespace(traversable=np.abs(np.cos(np.asarray(yaw))) <= 0.9)
+
+
+def test_ground_truth_at_several_headings_is_untraversable_at_any_of_them():
+    log = _log(0.0, np.zeros(2))
+    xs, ys = np.arange(0, 4, 0.5) + 0.25, np.arange(0, 4, 0.5) + 0.25
+    facing_y, _ = ground_truth_map(_SlopeAlongX(), log, xs, ys, 0.5, heading_rad=np.pi / 2,
+                                   frame="world")
+    assert not facing_y.any()
+    worst, info = ground_truth_map(_SlopeAlongX(), log, xs, ys, 0.5, heading_rad=np.pi / 2,
+                                   frame="world",
+                                   headings_rad=np.pi / 2 + np.arange(8) * np.pi / 4)
+    assert worst.all() and info["n_headings"] == 8
+
+
 def test_map_scores_keys_ranges_and_closed_forms():
     rng = np.random.default_rng(3)
     gt = rng.random((30, 20)) < 0.2

@@ -194,8 +194,12 @@ def cell_world_poses(log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndarray,
 
 def ground_truth_map(arena, log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndarray,
                      resolution_m: float, heading_rad: float = 0.0,
-                     frame: str = "odom") -> tuple[np.ndarray, dict]:
+                     frame: str = "odom", headings_rad: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, dict]:
     """The simulator's ground truth (1 = untraversable) of every cell of a map in ``odom``.
+
+    With ``headings_rad`` (a map drawn at several headings, whose ``probability`` is the worst
+    heading) a cell is untraversable when it is so at any of them, the same rule as the map's.
 
     Parameters
     ----------
@@ -212,6 +216,9 @@ def ground_truth_map(arena, log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndar
         ``"odom"``: each cell through the transforms of the clouds that saw it (module
         docstring); ``"rigid"``: the single least-squares alignment of the trajectory;
         ``"world"``: the ``odom`` coordinates taken as world ones (no correction).
+    headings_rad : ndarray of shape (K,), optional
+        All headings of the map in ``odom`` (``TraversabilityMap.headings_rad``); overrides
+        ``heading_rad``.
 
     Returns
     -------
@@ -241,8 +248,14 @@ def ground_truth_map(arena, log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndar
         shift = np.hypot(wx - X, wy - Y)
         info["shift_median_m"] = float(np.median(shift))
         info["shift_max_m"] = float(np.max(shift))
-    gt = ~arena.assess(wx.ravel(), wy.ravel(), wyaw.ravel()).traversable
-    return np.asarray(gt, dtype=bool).reshape(X.shape), info
+    offsets = (np.zeros(1) if headings_rad is None
+               else np.asarray(headings_rad, dtype=float).ravel() - float(heading_rad))
+    gt = np.zeros(X.size, dtype=bool)
+    for d in offsets:  # untraversable at any of the map's headings: the worst-heading rule
+        gt |= ~np.asarray(arena.assess(wx.ravel(), wy.ravel(), (wyaw + d).ravel()).traversable,
+                          dtype=bool)
+    info["n_headings"] = int(offsets.size)
+    return gt.reshape(X.shape), info
 
 
 def map_scores(probability: np.ndarray, gt_untraversable: np.ndarray) -> dict:

@@ -294,7 +294,7 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
             for frame in FRAMES:
                 gt[frame], frame_info[frame] = ground_truth_map(
                     arena, log, tmap.x_m, tmap.y_m, config.map_resolution_m,
-                    tmap.heading_rad, frame=frame)
+                    tmap.heading_rad, frame=frame, headings_rad=tmap.headings)
         r: dict = ({"coverage": tmap.coverage} if not scored
                    else map_scores(tmap.probability, gt["odom"]))
         if scored:
