@@ -186,6 +186,10 @@ MOTION_META_CASES: dict[str, tuple[str, Any, str]] = {
     "classifier proba_method": (f"{_CLF}.proba_method", "quadrature", "proba_method"),
     "p_stay 2": (f"{_CLF}.p_stay", 2.0, "p_stay is 2.0"),
     "cv_folds a string": (f"{_CLF}.cv_folds", "3", "cv_folds is '3'"),
+    "temperature 0": (f"{_CLF}.temperature", 0.0, "temperature is 0.0"),
+    "observation unknown": (f"{_CLF}.observation", "hard", "observation is 'hard'"),
+    "smoothing 2": (f"{_CLF}.smoothing", 2.0, "smoothing is 2.0"),
+    "filter_enabled a string": (f"{_CLF}.filter_enabled", "yes", "filter_enabled is 'yes'"),
     "track_width_m NaN": ("feature_spec.track_width_m", float("nan"), "track_width_m is nan"),
     "track_width_m 0": ("feature_spec.track_width_m", 0, "track_width_m is 0"),
     "tau_mps -1": ("feature_spec.tau_mps", -1.0, "tau_mps is -1.0"),
@@ -216,6 +220,8 @@ MOTION_ARRAY_CASES: dict[str, tuple[Callable[[dict], None], str]] = {
     "transition 2x2x2": (lambda a: a.__setitem__("classifier__transition", np.ones((2, 2, 2))),
                          "'classifier__transition' has shape [2, 2, 2]"),
     "mu of 32": (lambda a: a.__setitem__("classifier__mu", np.zeros(32)), "expected [64]"),
+    "bias of 2": (lambda a: a.__setitem__("classifier__bias", np.zeros(2)),
+                  "'classifier__bias' has shape [2]"),
     "velocity X_train 5 inputs": (lambda a: a.__setitem__(
         "velocity__grass__v__X_train", a["velocity__grass__v__X_train"][:, :5]),
         "has 5 features; expected 6"),
@@ -236,6 +242,25 @@ def test_motion_arrays(models, tmp_path, case):
     p = tmp_path / "m.npz"
     _write(p, header, arrays)
     _refused(p, load_motion_model, needle)
+
+
+def test_motion_file_of_the_layout_before_issue_9_loads(models, tmp_path):
+    """Files written before the calibrated filter (no temperature, no filter settings, no
+    bias array) load as they were written: temperature 1 and their own filter."""
+    header, arrays = _members(models["motion"])
+    cm = header["meta"]["classifier"]
+    for key in ("observation", "temperature", "smoothing", "pseudo_count", "max_recall_drop",
+                "filter_enabled", "class_bias", "safeguard", "p_stay_given"):
+        del cm[key]
+    cm["p_stay"] = 0.9
+    arrays = {k: v for k, v in arrays.items()
+              if k not in ("classifier__bias", "classifier__soft_confusion")}
+    _relist(header, arrays)
+    p = tmp_path / "old.npz"
+    _write(p, header, arrays)
+    clf = load_motion_model(p).classifier
+    assert clf.temperature_ == 1.0 and clf.filter_enabled_ and clf.p_stay == 0.9
+    assert clf.obs_confusion_ is clf.confusion_
 
 
 # ------------------------------------------------------------------------------------- CLI

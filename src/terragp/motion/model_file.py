@@ -11,8 +11,11 @@ classifier's :meth:`GPTerrainClassifier.to_state
   ``velocity__<terrain>__{x_mean, x_scale, y_mean, y_scale, range_lo, range_hi, noise_var}``:
   its standardisation, training range and noise;
 * ``classifier__gp__<key>``: the multi-class GPC; ``classifier__{classes, mu, sd, prior,
-  transition[, confusion]}``: feature standardisation, class prior, the Bayes filter's
-  transition tensor and held-out confusion counts.
+  transition[, confusion, soft_confusion, bias]}``: feature standardisation, class prior, the
+  Bayes filter's transition tensor, held-out confusion counts, the filter's soft confusion
+  and the calibration's class biases (the last two written since issue 9; the calibration's
+  temperature and the filter's settings are in ``meta.classifier``: files without them load
+  with their old filter).
 
 Metadata: ``schema`` (the layout version, :data:`MODEL_SCHEMA`), ``terrains``, the velocity
 models' and the classifier's own metadata, ``seed`` and the training bags. The header's
@@ -223,6 +226,14 @@ def _header_check(sc: KindSchema) -> Callable[[dict[str, Any]], None]:
             sc.integer(cm, key, w, 0, 10**6)
         sc.number(cm, "p_stay", w, 0.0, 1.0)
         sc.choice(cm, "proba_method", w, ("auto", "mc", "qmc"))
+        if "observation" in cm:  # written since issue 9 (calibrated filter); older files lack it
+            sc.choice(cm, "observation", w, ("scaled", "confusion"))
+            sc.number(cm, "temperature", w, 0.0, 1e6, open_lo=True)
+            sc.number(cm, "smoothing", w, 0.0, 1.0)
+            sc.number(cm, "pseudo_count", w, 0.0, 1e9, open_lo=True)
+            sc.number(cm, "max_recall_drop", w, 0.0, 1.0)
+            for flag in ("filter_enabled", "class_bias", "safeguard", "p_stay_given"):
+                sc.choice(cm, flag, w, (True, False))
         _gp_state(sc, listed, "classifier__gp__", cm.get("gp"), f"{w}.gp", N_FEATURES)
         names |= {k for k in listed if k.startswith("classifier__gp__")}
         c = len(terrains)
@@ -231,9 +242,12 @@ def _header_check(sc: KindSchema) -> Callable[[dict[str, Any]], None]:
                                   ("transition", (c, c, c), "f")):
             sc.array(listed, f"classifier__{key}", shape, kinds)
             names.add(f"classifier__{key}")
-        if "classifier__confusion" in listed:
-            sc.array(listed, "classifier__confusion", (c, c), "f")
-            names.add("classifier__confusion")
+        optional: dict[str, tuple[int, ...]] = {"confusion": (c, c), "soft_confusion": (c, c),
+                                                "bias": (c,)}
+        for key, oshape in optional.items():
+            if f"classifier__{key}" in listed:
+                sc.array(listed, f"classifier__{key}", oshape, "f")
+                names.add(f"classifier__{key}")
         sc.only(listed, names)
     return check
 
@@ -248,6 +262,7 @@ def _check_values(sc: KindSchema, terrains: list[str], arrays: dict[str, np.ndar
     sc.positive(arrays, "classifier__sd",
                 *(f"velocity__{t}__{k}" for t in terrains for k in ("x_scale", "y_scale")))
     for name in ("classifier__prior", "classifier__transition", "classifier__confusion",
+                 "classifier__soft_confusion",
                  *(f"velocity__{t}__noise_var" for t in terrains)):
         if name in arrays and not np.all(arrays[name] >= 0):
             raise sc.error(f"array {name!r}", "holds a negative value")

@@ -3,7 +3,8 @@ the 2-step Bayes filter (seed 001, Sec. 4.2), and the k-NN alternative of Sec. 5
 
 Both classifiers share one shell: features are log-magnitudes, standardised on the training set;
 cross validation on the training data (folds by group, e.g. by run, when groups are given) gives
-the confusion matrix the Bayes filter of eq. (13) needs; the final model is fitted on all data.
+the calibration and the observation model the Bayes filter of eq. (13) needs (issue 9); the
+final model is fitted on all data.
 """
 
 from __future__ import annotations
@@ -39,28 +40,82 @@ def _log_features(F: np.ndarray) -> np.ndarray:
 
 
 class TerrainClassifier:
-    """Shared shell: preprocessing, class bookkeeping, held-out confusion, the Bayes filter.
+    """Shared shell: preprocessing, class bookkeeping, calibration, the Bayes filter.
+
+    Fitting (``fit``): the run-grouped ``cv_folds``-fold cross validation classifies every
+    training window once by a model that did not see its run. Those held-out outputs give
+
+    1. the temperature of :func:`terragp.filters.bayes.calibrate` (log loss minimised,
+       :func:`~terragp.filters.bayes.fit_temperature`; with ``class_bias`` also class biases,
+       :func:`~terragp.filters.bayes.fit_temperature_bias`): :meth:`predict_proba` returns
+       these *calibrated* probabilities (with temperature only, the argmax of the raw model).
+       Temperature scaling is chosen because it has one parameter (the held-out outputs come
+       from a few runs: they are few independent samples) and keeps the raw decision;
+    2. the observation model of eq. (13): by default (``observation="scaled"``) the scaled
+       likelihood ``q(x | z) / p(x)`` with ``p(x)`` (``prior_``) the class shares of the very
+       windows the calibration was fitted on, the outputs first mixed with ``prior_`` by a
+       Dirichlet pseudo-count ``pseudo_count`` per class; ``observation="confusion"`` uses the
+       soft held-out confusion (:func:`~terragp.filters.bayes.soft_confusion`) and its row
+       shares instead (see :mod:`terragp.filters.bayes` for the derivation of both);
+    3. the safeguard: the filter strength. Candidate stay probabilities (the learned one and two
+       weaker ones: change probability x4 and x16) and "no filter" are run over each training
+       run's held-out outputs in time order; the strongest balanced accuracy wins among those
+       with a balanced accuracy no lower than the raw argmax and no class recall more than
+       ``max_recall_drop`` below its raw value. "No filter" always qualifies.
+
+    The stay probability is learned from the training runs' terrain durations
+    (:func:`~terragp.filters.bayes.stay_probability`) unless ``p_stay`` is given.
+
+    What is guaranteed: on the training cross-validation outputs, by construction, the filter
+    :meth:`filter_sequence` applies does not lower the balanced accuracy and lowers no class's
+    recall by more than ``max_recall_drop`` (the raw decision is a candidate). On new data this
+    is an estimate from the training runs, not a certainty: no filter that changes any decision
+    can promise it for every possible data set. What the filter itself guarantees is weaker
+    and exact: with the consistent prior the observation factor has prior-weighted mean 1 for
+    every output (no class drifts up or down on uninformative outputs), and no factor is zero
+    (the pseudo-count), so a belief can always come back.
 
     Parameters
     ----------
     n_max : int
         At most this many training windows (a random subsample, stratified by class).
     cv_folds : int
-        The confusion matrix the Bayes filter needs is estimated by ``cv_folds``-fold cross
-        validation on the training data (folds by group, when groups are given, so correlated
-        windows stay together): every window is classified once by a model that did not see its
-        group. 0 disables it (the filter then trusts the classifier).
-    p_stay : float
-        Stay probability of the default transition tensor
-        (:func:`terragp.filters.bayes.transition_tensor`).
+        Folds of the held-out cross validation (by group when groups are given; a class with
+        fewer groups than folds has its windows cut into contiguous blocks instead). 0 disables
+        it: no calibration (temperature 1), the filter then trusts the classifier and always
+        runs with the learned (or given) stay probability.
+    p_stay : float or None
+        Stay probability of the transition tensor (:func:`terragp.filters.bayes.
+        transition_tensor`); ``None`` (default) learns it from the terrain durations.
+    pseudo_count : float
+        Dirichlet pseudo-count (per class of the scaled likelihood, per cell of the soft
+        confusion).
+    safeguard : bool
+        Choose the filter strength (or no filter) on the cross-validation outputs, see above;
+        ``False`` always filters with the stay probability.
+    max_recall_drop : float
+        The per-class recall loss the safeguard tolerates.
+    observation : {"scaled", "confusion"}
+        The observation model of eq. (13), see above.
+    class_bias : bool
+        Calibrate with class biases as well as the temperature.
     random_state : numpy Generator, int or None
     """
 
-    def __init__(self, n_max: int = 1500, cv_folds: int = 3, p_stay: float = 0.9,
-                 random_state: RNGLike = 0) -> None:
+    def __init__(self, n_max: int = 1500, cv_folds: int = 3, p_stay: float | None = None,
+                 pseudo_count: float = 1.0, safeguard: bool = True,
+                 max_recall_drop: float = 0.1, observation: str = "scaled",
+                 class_bias: bool = False, random_state: RNGLike = 0) -> None:
+        if observation not in ("scaled", "confusion"):
+            raise InputError(f"observation must be 'scaled' or 'confusion', got {observation!r}")
+        self.observation = observation
+        self.class_bias = bool(class_bias)
         self.n_max = int(n_max)
         self.cv_folds = int(cv_folds)
-        self.p_stay = float(p_stay)
+        self.p_stay = None if p_stay is None else float(p_stay)
+        self.pseudo_count = float(pseudo_count)
+        self.safeguard = bool(safeguard)
+        self.max_recall_drop = float(max_recall_drop)
         self.random_state = random_state
 
     # -- to implement in subclasses -------------------------------------------------------
@@ -73,30 +128,36 @@ class TerrainClassifier:
     # -------------------------------------------------------------------------------------
     def fit(self, features: np.ndarray, labels: Sequence[str] | np.ndarray,
             groups: np.ndarray | None = None) -> Self:
-        """Fit on vibration features (N, 64) with terrain names (N,); ``groups`` (N,) keeps
-        correlated windows (one run) together in the cross-validation folds."""
+        """Fit on vibration features (N, D) with terrain names (N,); ``groups`` (N,) keeps
+        correlated windows (one run) together in the cross-validation folds, each group's
+        windows in time order (``None``: all windows one sequence in the order given)."""
+        if self.p_stay is not None and not 0.0 < self.p_stay < 1.0:
+            raise InputError(f"p_stay must be in (0, 1) or None, got {self.p_stay}")
+        if not self.pseudo_count > 0:
+            raise InputError(f"pseudo_count must be positive, got {self.pseudo_count}")
         with limit_blas_threads(1):
             return self._fit(features, labels, groups)
 
     def _fit(self, features, labels, groups) -> Self:
         F = np.asarray(features, dtype=float)
         lab = np.asarray(labels).astype(str)
-        if F.ndim != 2 or F.shape[0] != lab.size:
+        if F.ndim != 2 or F.shape[0] != lab.size or F.shape[1] < 1:
             raise InputError(f"features must be (N, D) with N labels; got {F.shape} and "
                              f"{lab.shape}")
         if not np.all(np.isfinite(F)):
             raise InputError("vibration features contain NaN or inf")
+        if groups is not None and np.asarray(groups).shape != lab.shape:
+            raise InputError(f"groups must be (N,) with N = {lab.size}, got "
+                             f"{np.asarray(groups).shape}")
         self.classes_ = np.unique(lab)
         if self.classes_.size < 2:
             raise InputError(f"need training windows of at least 2 terrains, got "
                              f"{list(self.classes_)}")
-        counts = {c: int(np.sum(lab == c)) for c in self.classes_}
-        small = [c for c, n in counts.items() if n < 5]
-        if small:
-            raise InputError(f"terrain(s) {small} have fewer than 5 training windows; record more")
         gen = as_generator(self.random_state)
         self.__dict__.pop("kernel_fitted_", None)  # a refit learns its hyperparameters anew
         y = np.searchsorted(self.classes_, lab)
+        learned = bayes.stay_probability(y, groups)  # durations of all given windows
+        self.p_stay_ = learned if self.p_stay is None else self.p_stay
         idx = self._subsample(y, gen)
         F, y = F[idx], y[idx]
         g = None if groups is None else np.asarray(groups)[idx]
@@ -105,25 +166,79 @@ class TerrainClassifier:
         self.sd_ = np.where(sd > 1e-9, sd, 1.0)
         X = (X - self.mu_) / self.sd_
         C = self.classes_.size
-        self.confusion_ = None
-        if self.cv_folds >= 2:
-            folds = self._folds(y, g, gen)
-            from terragp._progress import progress
-
-            M = np.zeros((C, C))
-            for f in progress(range(self.cv_folds), "confusion cross-validation"):
-                te = np.flatnonzero(folds == f)
-                tr = np.flatnonzero(folds != f)
-                if te.size == 0 or np.unique(y[tr]).size < 2:
-                    continue
-                m = self._fit_model(X[tr], y[tr], gen, final=False)
-                pred = np.argmax(self._proba(m, X[te]), axis=1)
-                M += confusion_counts(y[te], pred, C)
-            self.confusion_ = M if M.sum() > 0 else None
-        self.model_ = self._fit_model(X, y, gen, final=True)
+        self.confusion_ = None  # hard held-out counts, a diagnostic
+        self.obs_confusion_: np.ndarray | None = None  # the filter's (observation="confusion")
+        self.temperature_ = 1.0
+        self.bias_ = np.zeros(C)
+        self.smoothing_ = 0.0
+        self.filter_enabled_ = True
+        self.filter_info_: dict = {"p_stay_learned": learned}
         self.prior_ = np.bincount(y, minlength=C) / y.size
-        self.transition_ = bayes.transition_tensor(C, self.p_stay)
+        if self.cv_folds >= 2:
+            Pcv, ok = self._cross_validate(X, y, g, gen)
+            self.cv_proba_, self.cv_ok_ = Pcv, ok  # diagnostics; not part of the saved state
+            if ok.sum() > 0 and np.unique(y[ok]).size >= 2:
+                yk = y[ok]
+                self.confusion_ = confusion_counts(yk, np.argmax(Pcv[ok], axis=1), C)
+                if self.class_bias:
+                    self.temperature_, self.bias_ = bayes.fit_temperature_bias(Pcv[ok], yk)
+                else:
+                    self.temperature_ = bayes.fit_temperature(Pcv[ok], yk)
+                Q = bayes.calibrate(Pcv[ok], self.temperature_, self.bias_)
+                # the prior the calibrated outputs were fitted under (the scaled likelihood's)
+                self.prior_ = np.bincount(yk, minlength=C) / yk.size
+                if self.observation == "confusion":
+                    self.obs_confusion_ = bayes.soft_confusion(Q, yk, C, self.pseudo_count)
+                else:  # Dirichlet pseudo-count per class, in probability space
+                    self.smoothing_ = C * self.pseudo_count / (yk.size + C * self.pseudo_count)
+                if self.safeguard:
+                    self._choose_filter(self._smooth(Q), yk, None if g is None else g[ok])
+        self.model_ = self._fit_model(X, y, gen, final=True)
+        self.transition_ = bayes.transition_tensor(C, self.p_stay_)
         return self
+
+    def _smooth(self, Q: np.ndarray) -> np.ndarray:
+        """The filter's input: ``(1 - s) q + s prior`` (``s = smoothing_``), so that the scaled
+        likelihood ``q / prior`` is never below ``s``."""
+        if self.smoothing_ == 0.0:
+            return Q
+        return (1.0 - self.smoothing_) * np.asarray(Q, dtype=float) + self.smoothing_ * self.prior_
+
+    def _cross_validate(self, X, y, g, gen) -> tuple[np.ndarray, np.ndarray]:
+        """Held-out probabilities (N, C) and which rows hold one (a window whose class is
+        missing from its fold's training part has none: its output says nothing about it)."""
+        from terragp._progress import progress
+
+        C = self.classes_.size
+        folds = self._folds(y, g, gen)
+        Pcv = np.zeros((y.size, C))
+        ok = np.zeros(y.size, dtype=bool)
+        for f in progress(range(self.cv_folds), "confusion cross-validation"):
+            te = np.flatnonzero(folds == f)
+            tr = np.flatnonzero(folds != f)
+            seen = np.unique(y[tr])
+            if te.size == 0 or seen.size < 2:
+                continue
+            m = self._fit_model(X[tr], y[tr], gen, final=False)
+            P = np.clip(np.asarray(self._proba(m, X[te]), dtype=float), 0.0, None)
+            Pcv[te] = P / P.sum(axis=1, keepdims=True)
+            ok[te] = np.isin(y[te], seen)
+        return Pcv, ok
+
+    def _choose_filter(self, Q: np.ndarray, y: np.ndarray, g: np.ndarray | None) -> None:
+        """The safeguard (class docstring, :func:`terragp.filters.bayes.
+        select_stay_probability`): filter strength by held-out balanced accuracy."""
+        q = 1.0 - self.p_stay_
+        cands = [self.p_stay_] if self.p_stay is not None else sorted(
+            {self.p_stay_, max(0.5, 1.0 - 4.0 * q), max(0.5, 1.0 - 16.0 * q)}, reverse=True)
+        best, info = bayes.select_stay_probability(
+            Q, y, g, cands, self.obs_confusion_,
+            None if self.obs_confusion_ is not None else self.prior_,
+            max_recall_drop=self.max_recall_drop)
+        self.filter_info_.update(info, chosen=best)
+        self.filter_enabled_ = best is not None
+        if best is not None:
+            self.p_stay_ = best
 
     def _subsample(self, y: np.ndarray, gen: np.random.Generator) -> np.ndarray:
         if y.size <= self.n_max:
@@ -137,15 +252,25 @@ class TerrainClassifier:
         return np.sort(np.concatenate(parts))
 
     def _folds(self, y: np.ndarray, g: np.ndarray | None, gen: np.random.Generator) -> np.ndarray:
-        """Fold index per sample: groups (or single samples) dealt to folds class by class."""
+        """Fold index per sample: groups (or single samples) dealt to folds class by class.
+
+        A class with fewer groups than folds has its windows (in the order given) cut into
+        ``cv_folds`` contiguous blocks instead, so that it is held out in every fold it can
+        be (fewer windows than folds: some folds lack it; its windows there have no output).
+        """
+        k = self.cv_folds
         folds = np.empty(y.size, dtype=int)
         for c in np.unique(y):
             ic = np.flatnonzero(y == c)
             keys = np.arange(ic.size) if g is None else g[ic]
             uniq = np.unique(keys)
+            if uniq.size < k:
+                start = int(gen.integers(k))
+                folds[ic] = (start + (np.arange(ic.size) * k) // ic.size) % k
+                continue
             order = gen.permutation(uniq.size)
-            fold_of = {u: int(i % self.cv_folds) for i, u in enumerate(uniq[order])}
-            folds[ic] = [fold_of[k] for k in keys]
+            fold_of = {u: int(i % k) for i, u in enumerate(uniq[order])}
+            folds[ic] = [fold_of[kk] for kk in keys]
         return folds
 
     def transform(self, features: np.ndarray) -> np.ndarray:
@@ -159,10 +284,15 @@ class TerrainClassifier:
         return (_log_features(F) - self.mu_) / self.sd_
 
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
-        """Class probabilities (N, C) in the order of ``classes_``."""
+        """Calibrated class probabilities (N, C) in the order of ``classes_``: the model's
+        output with the temperature learned on the cross validation (``temperature_``;
+        :func:`terragp.filters.bayes.calibrate`). The argmax is the raw model's."""
         P = np.asarray(self._proba(self.model_, self.transform(features)), dtype=float)
         P = np.clip(P, 0.0, None)
-        return P / P.sum(axis=1, keepdims=True)
+        P = P / P.sum(axis=1, keepdims=True)
+        if self.temperature_ == 1.0 and not np.any(self.bias_):
+            return P
+        return bayes.calibrate(P, self.temperature_, self.bias_)
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         return self.classes_[np.argmax(self.predict_proba(features), axis=1)]
@@ -176,13 +306,24 @@ class TerrainClassifier:
         return int(hit[0])
 
     def filter_step(self, state: bayes.BeliefState, proba: np.ndarray) -> bayes.BeliefState:
-        """One step of the 2-step Bayes filter (eqs. 12-13) with this classifier's confusion."""
-        return bayes.step(state, proba, self.transition_, self.confusion_,
-                          None if self.confusion_ is not None else self.prior_)
+        """One step of the 2-step Bayes filter (eqs. 12-13) with this classifier's soft
+        confusion and its consistent prior (without a confusion: the scaled likelihood
+        ``q / prior_``). When the safeguard turned the filter off, the belief is ``proba``."""
+        if not self.filter_enabled_:
+            p = np.clip(np.asarray(proba, dtype=float), 0.0, None)
+            return bayes.BeliefState(belief=p / p.sum(), previous=state.belief)
+        return bayes.step(state, self._smooth(proba), self.transition_, self.obs_confusion_,
+                          None if self.obs_confusion_ is not None else self.prior_)
 
     def filter_sequence(self, probas: np.ndarray) -> np.ndarray:
-        return bayes.filter_sequence(probas, self.transition_, self.confusion_,
-                                     None if self.confusion_ is not None else self.prior_)
+        """Beliefs (N, C) over one run's :meth:`predict_proba` outputs (N, C) in time order."""
+        P = np.asarray(probas, dtype=float)
+        if not self.filter_enabled_:
+            if P.ndim != 2 or P.shape[1] != self.classes_.size:
+                raise InputError(f"probas must be (N, {self.classes_.size}), got {P.shape}")
+            return P / P.sum(axis=1, keepdims=True)
+        return bayes.filter_sequence(self._smooth(P), self.transition_, self.obs_confusion_,
+                                     None if self.obs_confusion_ is not None else self.prior_)
 
 
 class GPTerrainClassifier(TerrainClassifier):
@@ -194,9 +335,14 @@ class GPTerrainClassifier(TerrainClassifier):
     """
 
     def __init__(self, n_max: int = 1500, n_hyper: int = 200, maxiter: int = 25,
-                 cv_folds: int = 3, p_stay: float = 0.9, proba_method: str = "auto",
-                 random_state: RNGLike = 0) -> None:
-        super().__init__(n_max=n_max, cv_folds=cv_folds, p_stay=p_stay, random_state=random_state)
+                 cv_folds: int = 3, p_stay: float | None = None, proba_method: str = "auto",
+                 pseudo_count: float = 1.0, safeguard: bool = True,
+                 max_recall_drop: float = 0.1, observation: str = "scaled",
+                 class_bias: bool = False, random_state: RNGLike = 0) -> None:
+        super().__init__(n_max=n_max, cv_folds=cv_folds, p_stay=p_stay,
+                         pseudo_count=pseudo_count, safeguard=safeguard,
+                         max_recall_drop=max_recall_drop, observation=observation,
+                         class_bias=class_bias, random_state=random_state)
         self.maxiter = int(maxiter)
         self.n_hyper = int(n_hyper)
         self.proba_method = proba_method
@@ -211,12 +357,20 @@ class GPTerrainClassifier(TerrainClassifier):
         arrays : dict of str to ndarray
             ``gp__<key>`` (the multi-class GPC), ``classes`` (terrain names), ``mu``, ``sd``
             (standardisation of the log features), ``prior`` (class shares),
-            ``transition`` (the Bayes filter's tensor) and, when cross-validated,
-            ``confusion`` (held-out counts).
+            ``transition`` (the Bayes filter's tensor), ``bias`` (the calibration's class
+            biases), when cross-validated ``confusion`` (hard held-out counts, a diagnostic)
+            and, with ``observation="confusion"``, ``soft_confusion`` (the filter's table).
         meta : dict
             ``estimator`` (``"GPTerrainClassifier"``), ``gp`` (the GPC metadata), the
             constructor settings (``n_max``, ``n_hyper``, ``maxiter``, ``cv_folds``,
-            ``p_stay``, ``proba_method``), ``kernel`` (readable) and ``features``.
+            ``proba_method``, ``pseudo_count``, ``safeguard``, ``max_recall_drop``),
+            ``p_stay`` (the stay probability in use, learned or given), ``p_stay_given``
+            (whether it was given), ``temperature`` (the calibration), ``filter_enabled``
+            (the safeguard's choice), ``observation``, ``class_bias``, ``smoothing`` (the
+            filter input's pseudo-count weight), ``kernel`` (readable) and ``features``. A
+            state written before issue 9 (none of these, no ``bias``) loads as it was
+            written: temperature 1, its hard-count confusion, the filter on with its
+            ``p_stay``.
 
         Raises
         ------
@@ -231,12 +385,21 @@ class GPTerrainClassifier(TerrainClassifier):
                        "mu": np.asarray(self.mu_, dtype=float),
                        "sd": np.asarray(self.sd_, dtype=float),
                        "prior": np.asarray(self.prior_, dtype=float),
-                       "transition": np.asarray(self.transition_, dtype=float)})
+                       "transition": np.asarray(self.transition_, dtype=float),
+                       "bias": np.asarray(self.bias_, dtype=float)})
         if self.confusion_ is not None:
             arrays["confusion"] = np.asarray(self.confusion_, dtype=float)
+        if self.obs_confusion_ is not None:
+            arrays["soft_confusion"] = np.asarray(self.obs_confusion_, dtype=float)
         meta = {"estimator": "GPTerrainClassifier", "gp": m, "n_max": self.n_max,
                 "n_hyper": self.n_hyper, "maxiter": self.maxiter, "cv_folds": self.cv_folds,
-                "p_stay": self.p_stay, "proba_method": self.proba_method,
+                "p_stay": float(self.p_stay_), "p_stay_given": self.p_stay is not None,
+                "proba_method": self.proba_method, "pseudo_count": self.pseudo_count,
+                "safeguard": self.safeguard, "max_recall_drop": self.max_recall_drop,
+                "temperature": float(self.temperature_),
+                "filter_enabled": bool(self.filter_enabled_),
+                "observation": self.observation, "class_bias": self.class_bias,
+                "smoothing": float(self.smoothing_),
                 "kernel": str(self.kernel_fitted_),
                 "features": "log(|rfft(a_z)|[:64] + 1e-3), standardised by mu and sd"}
         return arrays, meta
@@ -256,9 +419,25 @@ class GPTerrainClassifier(TerrainClassifier):
         if kind != "GPTerrainClassifier":
             raise ValueError(f"not a GPTerrainClassifier state (estimator {kind!r})")
         try:
+            p_stay = float(meta["p_stay"])
+            given = bool(meta.get("p_stay_given", True))
             clf = cls(n_max=int(meta["n_max"]), n_hyper=int(meta["n_hyper"]),
                       maxiter=int(meta["maxiter"]), cv_folds=int(meta["cv_folds"]),
-                      p_stay=float(meta["p_stay"]), proba_method=meta["proba_method"])
+                      p_stay=p_stay if given else None, proba_method=meta["proba_method"],
+                      pseudo_count=float(meta.get("pseudo_count", 1.0)),
+                      safeguard=bool(meta.get("safeguard", True)),
+                      max_recall_drop=float(meta.get("max_recall_drop", 0.1)),
+                      observation=meta.get("observation", "confusion"),
+                      class_bias=bool(meta.get("class_bias", False)))
+            clf.p_stay_ = p_stay
+            clf.temperature_ = float(meta.get("temperature", 1.0))
+            clf.filter_enabled_ = bool(meta.get("filter_enabled", True))
+            clf.smoothing_ = float(meta.get("smoothing", 0.0))
+            bias = arrays.get("bias")
+            clf.bias_ = (np.zeros(np.asarray(arrays["classes"]).size) if bias is None
+                         else np.asarray(bias, dtype=float))
+            if not (np.isfinite(clf.temperature_) and clf.temperature_ > 0):
+                raise ValueError(f"temperature must be positive, got {clf.temperature_}")
             clf.model_ = GPClassifier.from_state(
                 {k[4:]: v for k, v in arrays.items() if k.startswith("gp__")}, meta["gp"])
             clf.classes_ = np.asarray(arrays["classes"]).astype(str)
@@ -271,6 +450,11 @@ class GPTerrainClassifier(TerrainClassifier):
         clf.kernel_fitted_ = clf.model_.kernel_
         conf = arrays.get("confusion")
         clf.confusion_ = None if conf is None else np.asarray(conf, dtype=float)
+        soft = arrays.get("soft_confusion")
+        if "observation" not in meta:  # written before issue 9: its filter used the counts
+            clf.obs_confusion_ = clf.confusion_
+        else:
+            clf.obs_confusion_ = None if soft is None else np.asarray(soft, dtype=float)
         return clf
 
     def _fit_model(self, X, y, gen, final):
@@ -302,9 +486,14 @@ class GPTerrainClassifier(TerrainClassifier):
 class KNNTerrainClassifier(TerrainClassifier):
     """k-nearest neighbours (k = 8, seed 001 Sec. 5.2): class probabilities are vote shares."""
 
-    def __init__(self, k: int = 8, n_max: int = 1500, cv_folds: int = 3, p_stay: float = 0.9,
-                 random_state: RNGLike = 0) -> None:
-        super().__init__(n_max=n_max, cv_folds=cv_folds, p_stay=p_stay, random_state=random_state)
+    def __init__(self, k: int = 8, n_max: int = 1500, cv_folds: int = 3,
+                 p_stay: float | None = None, pseudo_count: float = 1.0, safeguard: bool = True,
+                 max_recall_drop: float = 0.1, observation: str = "scaled",
+                 class_bias: bool = False, random_state: RNGLike = 0) -> None:
+        super().__init__(n_max=n_max, cv_folds=cv_folds, p_stay=p_stay,
+                         pseudo_count=pseudo_count, safeguard=safeguard,
+                         max_recall_drop=max_recall_drop, observation=observation,
+                         class_bias=class_bias, random_state=random_state)
         self.k = int(k)
 
     def _fit_model(self, X, y, gen, final):
