@@ -115,6 +115,8 @@ def test_tiny_and_single_run_classes_fit():
         assert np.all(np.isfinite(clf.filter_sequence(clf.predict_proba(F[:10]))))
     clf = KNNTerrainClassifier().fit(F, L)  # no groups: one sequence in the order given
     assert clf.predict_proba(F[:2]).shape == (2, 4)
+    clf = KNNTerrainClassifier().fit(F[:, :1], L, groups=G)  # one feature is enough
+    assert clf.predict_proba(F[:2, :1]).shape == (2, 4)
     with pytest.raises(InputError, match="at least 2 terrains"):
         KNNTerrainClassifier().fit(F[L == "sand"], L[L == "sand"])
     with pytest.raises(InputError, match="groups must be"):
@@ -123,7 +125,7 @@ def test_tiny_and_single_run_classes_fit():
 
 def test_gp_state_round_trip_and_old_layout():
     F, L, G = _runs(3)
-    clf = GPTerrainClassifier(n_hyper=60, maxiter=10).fit(F, L, groups=G)
+    clf = GPTerrainClassifier(n_hyper=40, maxiter=5).fit(F, L, groups=G)
     arrays, meta = clf.to_state()
     back = GPTerrainClassifier.from_state(arrays, meta)
     P = clf.predict_proba(F[:25])

@@ -100,6 +100,25 @@ class TerrainClassifier:
     class_bias : bool
         Calibrate with class biases as well as the temperature.
     random_state : numpy Generator, int or None
+
+    Attributes
+    ----------
+    temperature_, bias_ : float, ndarray (C,)
+        The calibration (1 and zeros without cross validation).
+    prior_ : ndarray (C,)
+        ``p(x)`` of the scaled likelihood: class shares of the calibration windows.
+    p_stay_ : float
+        The stay probability in use (learned, given, or the safeguard's weaker choice).
+    filter_enabled_ : bool
+        False when the safeguard chose "no filter": beliefs are then the outputs.
+    filter_info_ : dict
+        The learned stay probability and the safeguard's held-out scores per candidate.
+    confusion_ : ndarray (C, C) or None
+        Hard held-out counts (true class rows, argmax columns), a diagnostic.
+    obs_confusion_ : ndarray (C, C) or None
+        The filter's soft confusion (``observation="confusion"`` only).
+    cv_proba_, cv_ok_ : ndarray
+        The held-out outputs and which rows hold one (diagnostics, not saved).
     """
 
     def __init__(self, n_max: int = 1500, cv_folds: int = 3, p_stay: float | None = None,
