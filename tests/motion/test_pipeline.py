@@ -74,9 +74,16 @@ def test_streaming_bad_input(tiny_gpc, tiny_models):
 
 
 def test_knn_vote_shares(tiny_world):
+    # the k-NN's own outputs are vote shares; predict_proba returns their temperature
+    # calibration (issue 9), which keeps the zeros and the argmax
+    from terragp.filters import bayes
+
     knn = KNNTerrainClassifier(k=8, random_state=0).fit(tiny_world["F"], tiny_world["L"])
+    votes = knn._proba(knn.model_, knn.transform(tiny_world["F"][:5]))
+    np.testing.assert_allclose((votes * 8) % 1, 0, atol=1e-12)
     P = knn.predict_proba(tiny_world["F"][:5])
-    np.testing.assert_allclose((P * 8) % 1, 0, atol=1e-12)
+    np.testing.assert_allclose(P, bayes.calibrate(votes, knn.temperature_), atol=1e-12)
+    np.testing.assert_array_equal(P == 0, votes == 0)
 
 
 class _LinearModel:
