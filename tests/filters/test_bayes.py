@@ -121,14 +121,6 @@ def _synthetic_outputs(seed, n_classes=3, small=1, victim=0, n_runs=(6, 2, 6), r
     return np.vstack(P), np.array(y), np.array(g)
 
 
-def _filtered_recalls(P, y, g, T, conf, C):
-    pred = np.empty(y.size, dtype=int)
-    for u in np.unique(g):
-        m = g == u
-        pred[m] = np.argmax(bayes.filter_sequence(P[m], T, conf), axis=1)
-    return np.array([np.mean(pred[y == c] == c) for c in range(C)])
-
-
 _LAYOUTS = {
     "3 classes": {},
     "4 classes, small 1 ~ 0": {"n_classes": 4, "n_runs": (6, 2, 6, 5)},
@@ -136,12 +128,22 @@ _LAYOUTS = {
 }
 
 
+def _filtered_recalls(P, y, g, T, conf, C, prior=None):
+    pred = np.empty(y.size, dtype=int)
+    for u in np.unique(g):
+        m = g == u
+        pred[m] = np.argmax(bayes.filter_sequence(P[m], T, conf, prior), axis=1)
+    return np.array([np.mean(pred[y == c] == c) for c in range(C)])
+
+
+@pytest.mark.parametrize("observation", ["scaled", "confusion"])
 @pytest.mark.parametrize("layout", list(_LAYOUTS))
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
-def test_old_eq13_erases_a_class_the_new_one_does_not(seed, layout):
+def test_old_eq13_erases_a_class_the_new_one_does_not(seed, layout, observation):
     """Issue 9: hard-count confusion + raw outputs + p_stay 0.9 erase the victim class on
-    held-out runs; calibration + soft confusion + learned stay probability + the safeguard
-    keep balanced accuracy and every recall within 0.1 of raw."""
+    held-out runs; calibration + the scaled likelihood (the classifiers' default) or the soft
+    confusion + a learned stay probability + the safeguard keep balanced accuracy and every
+    recall within 0.1 of raw."""
     kw = _LAYOUTS[layout]
     C = kw.get("n_classes", 3)
     victim = kw.get("victim", 0)
@@ -155,13 +157,18 @@ def test_old_eq13_erases_a_class_the_new_one_does_not(seed, layout):
     temp = bayes.fit_temperature(Pt, yt)
     assert temp < 1.0  # under-confident outputs are sharpened
     Qt, Qe = bayes.calibrate(Pt, temp), bayes.calibrate(Pe, temp)
-    conf = bayes.soft_confusion(Qt, yt, C)
+    if observation == "scaled":
+        conf, prior = None, np.bincount(yt, minlength=C) / yt.size
+        s = C / (yt.size + C)  # a pseudo-count of 1 per class
+        Qt, Qe = (1 - s) * Qt + s * prior, (1 - s) * Qe + s * prior
+    else:
+        conf, prior = bayes.soft_confusion(Qt, yt, C), None
     p = bayes.stay_probability(yt, gt)
-    best, info = bayes.select_stay_probability(Qt, yt, gt, [p, 1 - 4 * (1 - p)], conf)
+    best, info = bayes.select_stay_probability(Qt, yt, gt, [p, 1 - 4 * (1 - p)], conf, prior)
     if best is None:
         new = raw
     else:
-        new = _filtered_recalls(Qe, ye, ge, bayes.transition_tensor(C, best), conf, C)
+        new = _filtered_recalls(Qe, ye, ge, bayes.transition_tensor(C, best), conf, C, prior)
     assert new.mean() >= raw.mean()
     assert np.all(new >= raw - 0.1), (raw, new)
 
