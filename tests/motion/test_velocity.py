@@ -73,10 +73,21 @@ def test_commands_outside_training_range_warn_and_variance_grows():
 
 def test_terrain_without_training_data():
     X, Y = _toy(50)
+    # seed 001's independent models need data on every terrain
     with pytest.raises(InputError, match=r"terrain\(s\) \['grass'\] have no"):
-        fit_terrain_models({"field": (X, Y), "grass": (X[:0], Y[:0])}, n_max=50, n_hyper=20)
+        fit_terrain_models({"field": (X, Y), "grass": (X[:0], Y[:0])}, kind="gp", n_max=50,
+                           n_hyper=20)
+    # the hierarchical default falls back to the pooled model, with a warning (issue 9)
+    with pytest.warns(UserWarning, match=r"\['grass'\] have fewer than 10 training cases"):
+        models = fit_terrain_models({"field": (X, Y), "grass": (X[:3], Y[:3])}, n_max=50,
+                                    n_hyper=50, n_restarts=0, maxiter=10)
+    assert models["grass"] is models["field"].prior
+    with pytest.raises(InputError, match="at least 10 are needed"):
+        fit_terrain_models({"field": (X[:4], Y[:4]), "grass": (X[:3], Y[:3])})
     with pytest.raises(InputError, match="unknown velocity model kind"):
         fit_terrain_models({"field": (X, Y)}, kind="nn")
+    with pytest.raises(InputError, match="unknown velocity kernel"):
+        GPVelocityModel(kernel="rbf")
     with pytest.raises(InputError, match=r"must be \(N, 6\)"):
         GPVelocityModel().fit(X[:, :5], Y)
     with pytest.raises(InputError, match="NaN"):
