@@ -9,7 +9,9 @@ classifier's :meth:`GPTerrainClassifier.to_state
 
 * ``velocity__<terrain>__<v|omega>__<key>``: the two GP regressions of a terrain;
   ``velocity__<terrain>__{x_mean, x_scale, y_mean, y_scale, range_lo, range_hi, noise_var}``:
-  its standardisation, training range and noise;
+  its standardisation, training range and noise; a residual model's prior (the pooled model
+  of all terrains, :func:`terragp.motion.velocity.fit_hierarchical_models`) likewise under
+  ``velocity__<terrain>__prior__`` (metadata ``meta.velocity.<terrain>.prior``);
 * ``classifier__gp__<key>``: the multi-class GPC; ``classifier__{classes, mu, sd, prior,
   transition[, confusion]}``: feature standardisation, class prior, the Bayes filter's
   transition tensor and held-out confusion counts.
@@ -153,6 +155,9 @@ MAX_TERRAINS = 64
 _VELOCITY_ARRAYS = {"x_mean": len(INPUT_LAYOUT), "x_scale": len(INPUT_LAYOUT),
                     "range_lo": len(INPUT_LAYOUT), "range_hi": len(INPUT_LAYOUT),
                     "y_mean": len(_OUTS), "y_scale": len(_OUTS), "noise_var": len(_OUTS)}
+#: Deepest nesting of velocity priors (a terrain's residual model over the pooled one: 1; the
+#: pooled model over the kinematic one: 2).
+MAX_PRIOR_DEPTH = 2
 _CLASSIFIER_SETTINGS = ("n_max", "n_hyper", "maxiter", "cv_folds")
 
 
@@ -169,6 +174,40 @@ def _gp_state(sc: KindSchema, listed: Mapping[str, Any], prefix: str, meta: Any,
     d = shapes["X_train"][0][1]
     if d != n_features:
         raise sc.error(f"array '{prefix}X_train'", f"has {d} features; expected {n_features}")
+
+
+def _velocity_state(sc: KindSchema, listed: Mapping[str, Any], prefix: str, vm: Any, w: str,
+                    depth: int) -> set[str]:
+    """Check one velocity model's metadata and arrays (a prior model nested under ``prior``
+    and ``<prefix>prior__``, at most :data:`MAX_PRIOR_DEPTH` deep); the array names it owns."""
+    vm = sc.obj(vm, w)
+    kinds = ("GPVelocityModel",) if depth == 0 else ("GPVelocityModel", "KinematicVelocityModel")
+    if sc.choice(vm, "estimator", w, kinds) == "KinematicVelocityModel":
+        sc.number(vm, "track_width_m", w, 0.0, 100.0, open_lo=True)
+        return set()
+    if "prior" in vm and depth >= MAX_PRIOR_DEPTH:
+        raise sc.error(f"{w}.prior", f"nests velocity priors deeper than {MAX_PRIOR_DEPTH}")
+    for key, hi in (("n_max", 10**6), ("n_hyper", 10**6), ("maxiter", 10**5),
+                    ("n_train", 10**9)):
+        sc.integer(vm, key, w, 0, hi)
+    if "n_restarts" in vm:  # files written before issue 9 have neither
+        sc.integer(vm, "n_restarts", w, 0, 1000)
+    if "kernel" in vm:
+        sc.choice(vm, "kernel", w, ("se", "linear"))
+    sc.number(vm, "range_margin", w, 0.0, 10.0)
+    names: set[str] = set()
+    gp = sc.obj(vm.get("gp"), f"{w}.gp", set(_OUTS))
+    for out in _OUTS:
+        p = f"{prefix}{out}__"
+        _gp_state(sc, listed, p, gp[out], f"{w}.gp.{out}", len(INPUT_LAYOUT))
+        names |= {k for k in listed if k.startswith(p)}
+    for key, n in _VELOCITY_ARRAYS.items():
+        sc.array(listed, f"{prefix}{key}", (n,), "f")
+        names.add(f"{prefix}{key}")
+    if "prior" in vm:
+        names |= _velocity_state(sc, listed, f"{prefix}prior__", vm["prior"], f"{w}.prior",
+                                 depth + 1)
+    return names
 
 
 def _terrains(sc: KindSchema, meta: Mapping[str, Any]) -> list[str]:
@@ -201,21 +240,8 @@ def _header_check(sc: KindSchema) -> Callable[[dict[str, Any]], None]:
         names: set[str] = set()
         velocity = sc.obj(meta.get("velocity"), "meta.velocity", set(terrains))
         for t in terrains:
-            w = f"meta.velocity.{t}"
-            vm = sc.obj(velocity[t], w)
-            sc.choice(vm, "estimator", w, ("GPVelocityModel",))
-            for key, hi in (("n_max", 10**6), ("n_hyper", 10**6), ("maxiter", 10**5),
-                            ("n_train", 10**9)):
-                sc.integer(vm, key, w, 0, hi)
-            sc.number(vm, "range_margin", w, 0.0, 10.0)
-            gp = sc.obj(vm.get("gp"), f"{w}.gp", set(_OUTS))
-            for out in _OUTS:
-                prefix = f"velocity__{t}__{out}__"
-                _gp_state(sc, listed, prefix, gp[out], f"{w}.gp.{out}", len(INPUT_LAYOUT))
-                names |= {k for k in listed if k.startswith(prefix)}
-            for key, n in _VELOCITY_ARRAYS.items():
-                sc.array(listed, f"velocity__{t}__{key}", (n,), "f")
-                names.add(f"velocity__{t}__{key}")
+            names |= _velocity_state(sc, listed, f"velocity__{t}__", velocity[t],
+                                     f"meta.velocity.{t}", 0)
         w = "meta.classifier"
         cm = sc.obj(meta.get("classifier"), w)
         sc.choice(cm, "estimator", w, ("GPTerrainClassifier",))
@@ -245,10 +271,11 @@ def _check_values(sc: KindSchema, terrains: list[str], arrays: dict[str, np.ndar
     if classes != sorted(terrains):
         raise sc.error("array 'classifier__classes'", f"is {sc.short(classes)}; the model's "
                                                       f"terrains are {sc.short(terrains)}")
+    vel = [k for k in arrays if k.startswith("velocity__")]  # nested priors included
     sc.positive(arrays, "classifier__sd",
-                *(f"velocity__{t}__{k}" for t in terrains for k in ("x_scale", "y_scale")))
+                *(k for k in vel if k.rsplit("__", 1)[-1] in ("x_scale", "y_scale")))
     for name in ("classifier__prior", "classifier__transition", "classifier__confusion",
-                 *(f"velocity__{t}__noise_var" for t in terrains)):
+                 *(k for k in vel if k.rsplit("__", 1)[-1] == "noise_var")):
         if name in arrays and not np.all(arrays[name] >= 0):
             raise sc.error(f"array {name!r}", "holds a negative value")
 
