@@ -4,7 +4,8 @@
 Drives are read with :func:`terragp.io.read_drive_log` (ROS 1, ROS 2 sqlite3 and MCAP); the
 fits are the seed-001 pipeline's own: :func:`terragp.motion.velocity.drive_dataset` and
 :func:`~terragp.motion.velocity.fit_terrain_models` (per terrain a GP for ``v`` and one for
-``omega`` on ``[l_{t-1}, l_t, r_{t-1}, r_t, v_{t-1}, omega_{t-1}]``),
+``omega`` on ``[l_{t-1}, l_t, r_{t-1}, r_t, v_{t-1}, omega_{t-1}]``, each a residual over the
+pooled model of all terrains: ``kind="hierarchical"``),
 :func:`terragp.motion.features.vibration_windows` and
 :class:`~terragp.motion.terrain_classifier.GPTerrainClassifier` (multi-class Laplace GPC with the
 cross-validated confusion the 2-step Bayes filter needs). The result is one model file
@@ -197,8 +198,8 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
                     "classifier needs at least 5: record a longer drive on it")
         with limit_blas_threads(1):
             t0 = time.perf_counter()
-            models = fit_terrain_models(per_terrain, kind="gp", n_max=n_max, n_hyper=n_hyper,
-                                        random_state=seed)
+            models = fit_terrain_models(per_terrain, kind="hierarchical", n_max=n_max,
+                                        n_hyper=n_hyper, random_state=seed)
             times["fit_velocity_s"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             gpc = GPTerrainClassifier(n_max=n_classifier, n_hyper=n_hyper, cv_folds=cv_folds,
