@@ -62,9 +62,17 @@ def test_borealtc_small_run_grouped(tmp_path):
 
 @pytest.mark.skipif(not (DATA / "drive").is_dir(), reason=f"DRIVE data not present at {DATA}")
 def test_drive_quick_open_loop(tmp_path):
-    m = evaluate_drive(DATA / "drive", tmp_path / "d", n_max=100, random_state=0)
-    assert set(m) == {"terrain_aware", "averaged", "asphalt", "grass", "kinematic"}
-    for v in m.values():
-        assert set(v) == MODEL_KEYS
+    m = evaluate_drive(DATA / "drive", tmp_path / "d", n_max=60, n_hyper=60, n_restarts=0,
+                       repeats=2, random_state=0)
+    # issue 9: the hierarchical terrain-aware model, seed 001's per-terrain one (terrain_only),
+    # averaged, pooled, kinematic and one model per terrain, each mean and sd over 2 seeds
+    models = {"terrain_aware", "terrain_only", "averaged", "pooled", "kinematic", "asphalt",
+              "grass"}
+    assert set(m) == models | {"n_repeats", "per_run"} and m["n_repeats"] == 2
+    for k in models:
+        assert MODEL_KEYS | {"msde_10s"} <= set(m[k])
+        assert {f"{x}_sd" for x in MODEL_KEYS} <= set(m[k])
+        assert m[k]["msde_10"] > 0 and m[k]["msde_10_sd"] >= 0
+    assert len(m["per_run"]) >= 2
     report = (tmp_path / "d" / "report.md").read_text()
     assert "Steady-state check" in report and "same command" in report

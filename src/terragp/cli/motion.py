@@ -109,9 +109,14 @@ def _drive(args: argparse.Namespace) -> int:
 
     out = args.out or "motion_drive"
     m = evaluate_drive(args.data_dir, out, force=args.force, random_state=args.seed,
-                       quick=args.quick)
-    emit(args, m, f"velocity models on DRIVE: report {out}/report.md",
-         _model_lines(m) or None)
+                       quick=args.quick, repeats=args.repeats, test_dir=args.test,
+                       kernel=args.kernel)
+    lines = []
+    for k, v in m.items():
+        if isinstance(v, Mapping) and isinstance(v.get("msde_10"), float):
+            lines.append((k, f"MSDE_10 {v['msde_10']:.3f} +- {v.get('msde_10_sd') or 0:.3f} m"))
+    emit(args, m, f"velocity models on DRIVE ({m['n_repeats']} training seeds): report "
+         f"{out}/report.md", lines or None)
     return 0
 
 
@@ -226,7 +231,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     d = sub.add_parser("evaluate-drive", help="velocity models and trajectories on the DRIVE data")
     d.add_argument("data_dir",
-                   help="DRIVE folder (holding runs/ and steady_state_all_terrain.csv.gz)")
+                   help="DRIVE folder (holding runs/ and, optionally, "
+                   "steady_state_all_terrain.csv.gz)")
+    d.add_argument("--test", default=None, metavar="TEST_DIR",
+                   help="score the runs of TEST_DIR/runs with models trained on all runs of "
+                   "DATA_DIR (default: run-grouped held-out runs of DATA_DIR)")
+    d.add_argument("--repeats", type=int_in(1, 100), default=5, metavar="N",
+                   help="training seeds; every figure is the mean and sd over them (default 5)")
+    d.add_argument("--kernel", choices=("linear", "se"), default="linear",
+                   help="covariance of every GP velocity model: linear (Bayesian linear "
+                   "regression, default) or se (seed 001's squared exponential)")
     d.add_argument("--out", default=None,
                    help="output folder for report.md and metrics.json (default: motion_drive)")
     add_seed_argument(d, "the subsamples and the fits")
