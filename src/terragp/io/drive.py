@@ -6,7 +6,8 @@ Two published tables (converted to csv.gz, content unchanged):
   ``cmd_vel_x`` (m/s) and ``cmd_vel_omega`` (rad/s), measured wheel speeds, lidar-ICP
   ground-truth pose ``icp_pos_*``, ``icp_quat_*`` (repeated between ICP updates, numbered by
   ``icp_index``), the IMU (``imu_x,y,z`` angular rate, ``imu_acceleration_*``).
-* ``steady_state_all_terrain.csv.gz``: steady-state command windows per terrain.
+* ``steady_state_all_terrain.csv.gz`` (optional for the evaluation): steady-state command
+  windows per terrain.
 """
 
 from __future__ import annotations
@@ -50,8 +51,8 @@ def list_drive_runs(root: str | Path) -> list[Path]:
     """The ``runs/*.csv.gz`` files of a DRIVE folder."""
     r = Path(root)
     if not r.is_dir():
-        raise LogReadError(f"DRIVE folder {r} does not exist; pass the folder holding runs/ and "
-                           "steady_state_all_terrain.csv.gz")
+        raise LogReadError(f"DRIVE folder {r} does not exist; pass the folder holding runs/ (and, "
+                           "optionally, steady_state_all_terrain.csv.gz)")
     runs = sorted((r / "runs").glob("*.csv*")) if (r / "runs").is_dir() else []
     if not runs:
         raise LogReadError(f"no DRIVE runs found in {r / 'runs'} (expected <run>.csv.gz files)")
