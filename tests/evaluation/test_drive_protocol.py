@@ -15,7 +15,7 @@ from terragp.io.drive import RUN_COLUMNS
 SMALL = {"n_max": 60, "n_hyper": 60, "n_restarts": 0}
 
 
-def _write_run(path, gain, seed, duration_s=20.0):
+def _write_run(path, gain, seed, duration_s=15.0):
     """A 20 Hz DRIVE run: piecewise-constant commands, a first-order lag to ``gain`` times the
     command, the pose integrated from it; every row in the calibration protocol."""
     rng = np.random.default_rng(seed)
@@ -59,7 +59,7 @@ def folders(tmp_path_factory):
     _write_run(train / "runs" / "warthog_wheels_grass_a.csv.gz", 0.7, 1)
     _write_run(train / "runs" / "warthog_wheels_grass_b.csv.gz", 0.7, 2)
     _write_run(train / "runs" / "warthog_wheels_grass_c.csv.gz", 0.7, 3)
-    _write_run(train / "runs" / "warthog_wheels_asphalt_a.csv.gz", 0.9, 4, duration_s=30.0)
+    _write_run(train / "runs" / "warthog_wheels_asphalt_a.csv.gz", 0.9, 4, duration_s=25.0)
     test = root / "test"
     _write_run(test / "runs" / "warthog_wheels_grass_d.csv.gz", 0.7, 5)
     _write_run(test / "runs" / "warthog_wheels_gravel_a.csv.gz", 0.3, 6)
