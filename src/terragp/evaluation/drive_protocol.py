@@ -34,12 +34,14 @@ from terragp.motion.velocity import (
     fit_terrain_models,
 )
 
-__all__ = ["DriveSplit", "drive_split", "evaluate_drive", "steady_state_summary",
+__all__ = ["COMMAND_RATE_HZ", "DriveSplit", "drive_split", "evaluate_drive", "steady_state_summary",
            "write_drive_report"]
 
 #: Metrics of every model, pooled and per held-out drive (each also with ``_sd`` over repeats).
 METRICS = ("mse_v", "smse_v", "mse_omega", "smse_omega", "msde_10", "msde_10s")
 #: The models compared besides one per training terrain (under the terrain's name).
+#: The command rate the default ``every`` aims at: seed 001's robot (about 3.3 Hz, 20 Hz / 6).
+COMMAND_RATE_HZ = 20.0 / 6.0
 BASE_MODELS = ("terrain_aware", "terrain_only", "averaged", "pooled", "kinematic")
 _SS_NAME = "steady_state_all_terrain.csv.gz"
 _OUTPUTS = ("report.md", "metrics.json", "figures")
@@ -191,14 +193,16 @@ def _mean_sd(per_repeat: Sequence[Mapping[str, float]]) -> dict[str, float]:
 
 @single_blas_thread
 def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = False,
-                   random_state: RNGLike = 0, every: int = 6, n_max: int = 1500,
+                   random_state: RNGLike = 0, every: int | None = None, n_max: int = 1500,
                    test_runs: int = 2, train_fraction: float = 0.6, quick: bool = False,
                    repeats: int = 5, test_dir: str | Path | None = None, n_hyper: int = 500,
                    n_restarts: int = 2, kernel: str = "linear") -> dict:
     """Velocity models and open-loop trajectories on the DRIVE Warthog runs.
 
     ``v`` and ``omega`` come from the lidar-ICP ground-truth poses (interval averages at the
-    command rate, 20 Hz / ``every``; the default 3.3 Hz is the paper's command rate). Only the
+    command rate: the log rate, measured from the stamps (the published runs: 20 Hz), over
+    ``every``; by default ``every`` keeps the command rate nearest the paper's 3.3 Hz,
+    :data:`COMMAND_RATE_HZ`, so a log at another rate gives the same command period). Only the
     commanded parts of the runs are used (:func:`terragp.io.drive.commanded_segments`: the
     operator's joystick commands are not logged), each predicted open loop from a standstill.
     The split is :func:`drive_split` (run-grouped; with ``test_dir``: train on ``data_dir``,
@@ -249,6 +253,13 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
         logs = _load_runs(data_dir)
         test_logs = _load_runs(test_dir) if test_dir is not None else None
     seed = base_seed(random_state)
+    rates = [float(lg.meta["rate_hz"]) for lg in
+             [*logs.values(), *(test_logs.values() if test_logs else [])]]
+    rate_hz = float(np.median(rates))
+    if every is None:
+        every = max(1, int(round(rate_hz / COMMAND_RATE_HZ)))
+    if int(every) < 1:
+        raise InputError(f"every must be at least 1, got {every}")
     sp = drive_split(logs, every=every, test_runs=test_runs, train_fraction=train_fraction,
                      random_state=seed, test_logs=test_logs)
     if not sp.tests:
@@ -266,7 +277,7 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
                    "are predicted with the pooled model of all terrains")
             warnings.warn(msg, UserWarning, stacklevel=2)
             notes.append(msg)
-    dt = 0.05 * every
+    dt = every / rate_hz
     seg10s = int(round(10.0 / dt)) + 1  # positions spanning 10 s
     fit_seeds = as_generator(seed + 1).integers(2**31, size=int(repeats))
     track_width_m = next(iter(logs.values())).track_width_m
@@ -325,7 +336,7 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
             time.perf_counter() - t_start, data_dir=data_dir, test_dir=test_dir, every=every,
             split=sp, train_cases={t: int(X.shape[0]) for t, (X, _) in per_terrain.items()},
             n_max=n_max, n_hyper=n_hyper, n_restarts=n_restarts, n_oor=n_oor, notes=notes,
-            kernel=kernel,
+            kernel=kernel, rate_hz=rate_hz,
             seg10s=seg10s, train_fraction=train_fraction)
     return clean
 
@@ -340,22 +351,22 @@ def write_drive_report(
         timings: Mapping[str, float], total: float, *, data_dir: str | Path,
         test_dir: str | Path | None, every: int, split: DriveSplit,
         train_cases: Mapping[str, int], n_max: int, n_hyper: int, n_restarts: int, n_oor: int,
-        notes: Sequence[str], seg10s: int, train_fraction: float, kernel: str = "linear"
-        ) -> None:
+        notes: Sequence[str], seg10s: int, train_fraction: float, kernel: str = "linear",
+        rate_hz: float = 20.0) -> None:
     """``out/report.md`` of the DRIVE evaluation (pooled and per held-out drive tables, mean +-
     sd over the training seeds, the steady-state check, the trajectory figures)."""
-    dt = 0.05 * every
+    dt = every / rate_hz
     models = [m for m in metrics if m not in ("n_repeats", "per_run")]
     n_rep = metrics["n_repeats"]
     lines = [
         "# DRIVE: velocity models and open-loop position prediction (real data)",
         "",
         "Data: the DRIVE project of norlab-ulaval (BSD-3-Clause), Clearpath Warthog, commands and "
-        f"lidar-ICP poses at 20 Hz. Training runs from `{data_dir}`"
+        f"lidar-ICP poses at {rate_hz:.1f} Hz (measured). Training runs from `{data_dir}`"
         + (f", held-out runs from `{test_dir}`." if test_dir is not None else "."),
         "",
-        f"- commands and ground truth at {1 / dt:.1f} Hz (every {every}th 20 Hz sample); v and "
-        "omega are interval averages from the ICP poses",
+        f"- commands and ground truth at {1 / dt:.1f} Hz (every {every}th sample of the "
+        f"{rate_hz:.1f} Hz log); v and omega are interval averages from the ICP poses",
     ]
     for t in sorted(set(split.train_runs) | set(split.held_out_runs)):
         lines.append(f"- {t}: training runs {split.train_runs.get(t, [])}, held-out runs "

@@ -92,7 +92,9 @@ def load_drive_run(path: str | Path, terrain: str | None = None,
     if terrain is None:
         m = _TERRAIN.search(p.name)
         terrain = m.group(1) if m else "unknown"
-    meta = {"source": str(p), "terrain": terrain, "robot": "warthog", "rate_hz": 20.0}
+    # the log's rate as recorded (the published runs: 20 Hz), from the median sampling period
+    rate_hz = float(1e9 / np.median(np.diff(t)))
+    meta = {"source": str(p), "terrain": terrain, "robot": "warthog", "rate_hz": rate_hz}
     for k in ("meas_left_vel", "meas_right_vel", "calib_state"):
         if k in c:
             meta[k] = np.asarray(c[k])[keep]
