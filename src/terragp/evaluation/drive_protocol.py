@@ -365,7 +365,7 @@ def write_drive_report(
         f"lidar-ICP poses at {rate_hz:.1f} Hz (measured). Training runs from `{data_dir}`"
         + (f", held-out runs from `{test_dir}`." if test_dir is not None else "."),
         "",
-        f"- commands and ground truth at {1 / dt:.1f} Hz (every {every}th sample of the "
+        f"- commands and ground truth at {1 / dt:.1f} Hz (one sample in {every} of the "
         f"{rate_hz:.1f} Hz log); v and omega are interval averages from the ICP poses",
     ]
     for t in sorted(set(split.train_runs) | set(split.held_out_runs)):
