@@ -113,6 +113,12 @@ def test_quick_reproduction_end_to_end(tmp_path):
         assert (out / f).stat().st_size > 1000
         assert f"({f})" in report
     assert "differs from the paper" in report
+    ask = saved["ask_for_help"]  # issue 10 item 4: map ROC AUC after answered / random questions
+    assert ask["n_questions"] == [0, 10, 20, 50] and ask["method"] == mp["method"]
+    assert len(ask["answered"]) == len(ask["random"]) == 4
+    assert ask["answered"][0] == ask["random"][0] == mp["roc_auc_vs_ground_truth"]
+    assert all(0.0 <= v <= 1.0 for v in ask["answered"] + ask["random"])
+    assert (out / "ask_for_help.png").stat().st_size > 1000 and "Asking for help" in report
     with pytest.raises(OutputExistsError, match="--force"):
         reproduce_traversability(out, quick=True, random_state=1, config=FAST)
 

@@ -4,8 +4,9 @@ stage by stage.
 ``reproduce`` runs everything on a simulated demonstration; the stages run on a user's own log
 or bag: ``simulate`` (a log ``.npz``, or with ``--bag`` a ROS bag), ``patches`` (the labelled
 patch set), ``train`` (a model file, from a patch set or with ``--bag`` from a bag),
-``evaluate`` (scores on a patch set) and ``map`` (a PNG of a log's area, or with ``--bag`` a map
-folder: PNG, ``.npz`` and a map bag). Each calls one library function:
+``evaluate`` (scores on a patch set), ``ask`` (questions for an operator,
+:mod:`terragp.evaluation.traversability_ask`) and ``map`` (a PNG of a log's area, or
+with ``--bag`` a map folder: PNG, ``.npz`` and a map bag). Each calls one library function:
 :mod:`terragp.sim.arena_bag` (simulate), :mod:`terragp.terrain.training` (train
 ``--patches``), :mod:`terragp.terrain.from_bag` (train and map ``--bag``; the map's PNG is
 drawn by :func:`terragp.evaluation.traversability_plots.traversability_map_figure`, passed in)
@@ -152,6 +153,21 @@ def _map(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ask(args: argparse.Namespace) -> int:
+    from terragp.evaluation.traversability_ask import write_questions
+
+    res = write_questions(args.model, args.log, args.out, n=args.n, force=args.force,
+                          length_scale_m=args.length_scale_m, resolution_m=args.resolution_m)
+    top = res["top"]
+    emit(args, res, f"{res['n_questions']} questions ({res['method']}) in {res['out']}: "
+         "questions.csv, questions.json, questions.png",
+         [("first", "none" if top is None else
+           f"x {top['x_m']:.2f} m, y {top['y_m']:.2f} m, yaw {top['yaw_rad']:.2f} rad, "
+           f"p {top['p_untraversable']:.2f}, entropy {top['entropy']:.2f}, "
+           f"weight {top['weight']:.2f}")])
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``traversability`` and its subcommands."""
     from terragp.terrain.classifiers import METHODS
@@ -260,3 +276,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_output_arguments(m)
     add_bag_config_arguments(m, DEMONSTRATION_FLAGS)
     m.set_defaults(func=_map)
+
+    a = sub.add_parser(
+        "ask", help="ask for help: the poses the model is least sure of, near the path",
+        description="Propose the poses whose patches a model is least sure of (normalized "
+        "entropy times exp(-d^2 / (2 L^2)), d the distance to the log's driven path) for an "
+        "operator to label: questions.csv, questions.json and questions.png in --out.")
+    a.add_argument("--model", required=True, metavar="MODEL",
+                   help="traversability model file (from train)")
+    a.add_argument("--log", required=True, metavar="LOG", help="demonstration log (.npz)")
+    a.add_argument("--n", type=int_in(1, 100_000), default=20, metavar="N",
+                   help="number of questions (at least 1)")
+    a.add_argument("--length-scale-m", type=float_in(0.01, 1000.0), default=2.0, metavar="L",
+                   help="L of the weight exp(-d^2 / (2 L^2)) on the distance to the path (m)")
+    a.add_argument("--resolution-m", type=float_in(*RESOLUTION_M), default=0.5, metavar="M",
+                   help="map cell size in m (the candidate poses)")
+    a.add_argument("--out", default="questions", help="output folder")
+    a.add_argument("--force", action="store_true", help="replace earlier questions in --out")
+    add_output_arguments(a)
+    a.set_defaults(func=_ask)

@@ -168,6 +168,8 @@ def write_report(path: str | Path, metrics: dict, figs: dict) -> Path:
         L.append("The results table uses the grid selection for every method (the paper's "
                  "protocol).\n")
     _map_section(L, metrics["map"], figs)
+    if "ask_for_help" in metrics:
+        _ask_section(L, metrics["ask_for_help"], figs)
     L.append("## Where this differs from the paper\n")
     L.append(f"- Ranking by ROC AUC here: {_ranking(metrics, 'roc_auc', methods)}; by average "
              f"precision: {_ranking(metrics, 'average_precision', methods)}. The paper: "
@@ -261,3 +263,25 @@ def _map_section(L: list[str], mp: dict, figs: dict) -> None:
         L.append(f"![every method's map]({figs['maps_per_method']})\n")
     if "map_reliability" in figs:
         L.append(f"![map reliability]({figs['map_reliability']})\n")
+
+
+def _ask_section(L: list[str], ask: dict, figs: dict) -> None:
+    """Map ROC AUC after answered questions against as many random ones."""
+    L.append("## Asking for help\n")
+    L.append("Questions: the map cells (at their headings) with the highest normalized entropy "
+             "times exp(-d^2 / (2 L^2)), d the distance to the driven path; a simulated operator "
+             "answers from the ground truth at the cell's true pose; the model is refitted on "
+             "its training subsample plus the answers (hyperparameters unchanged) and the map "
+             "redrawn. Random: as many random cells with a prediction. Map ROC AUC against the "
+             "ground truth in odom:\n")
+    for m, r in ask.get("per_method", {ask["method"]: ask}).items():
+        L.append(f"`{m}`" + (" (recommended)" if m == ask["method"] else "") + ":\n")
+        L.append("| questions | " + " | ".join(str(k) for k in r["n_questions"]) + " |")
+        L.append("|---" * (len(r["n_questions"]) + 1) + "|")
+        for name in ("answered", "random"):
+            L.append(f"| {name} | " + " | ".join(f"{v:.4f}" for v in r[name]) + " |")
+        L.append("")
+    if ask.get("note"):
+        L.append(ask["note"] + ".\n")
+    if "ask_for_help" in figs:
+        L.append(f"![ask for help]({figs['ask_for_help']})\n")

@@ -35,6 +35,7 @@ from terragp._threads import limit_blas_threads
 from terragp.errors import InputError
 from terragp.evaluation import traversability_plots as plots
 from terragp.evaluation.classification import classification_summary
+from terragp.evaluation.traversability_ask import ask_for_help_experiment, ask_for_help_figure
 from terragp.evaluation.traversability_mapscore import (
     FRAMES,
     RECOMMEND_CRITERION,
@@ -180,7 +181,9 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
         Gets ``report.md``, ``metrics.json``, ``fig9a_roc.png``, ``fig9b_pr.png``,
         ``fig9c_rejection.png``, ``fig10_entropy.png``, ``map.png`` (the recommended method's
         map beside the ground truth), ``maps_per_method.png`` (every method's map) and
-        ``map_reliability.png`` (every method's map against the ground truth).
+        ``map_reliability.png`` (every method's map against the ground truth) and
+        ``ask_for_help.png`` (map ROC AUC after answered and random questions;
+        ``metrics.json`` key ``ask_for_help``).
     quick : bool
         A 20 m arena and a 45 m drive (about a minute end to end).
     random_state : int
@@ -212,7 +215,12 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
     agg = summarize_folds(cv)
     lml = summarize_lml(cv)
     with stage("map", timings), limit_blas_threads(config.blas_threads):
-        maps, map_info, gt_map = _map_stage(log, ps, arena, agg, cv, config, seed)
+        maps, map_info, gt_map, fits = _map_stage(log, ps, arena, agg, cv, config, seed)
+    ask: dict | None = None
+    if gt_map is not None and arena is not None:
+        with stage("ask_for_help", timings), limit_blas_threads(config.blas_threads):
+            ask = _ask_stage(log, ps, arena, maps, fits, gt_map, map_info["method"], config,
+                             seed)
     with stage("figures", timings):
         figs = plots.traversability_figures(cv["per_method"], out)
         plots.traversability_map_figure(maps[map_info["method"]], log, out / "map.png",
@@ -226,6 +234,9 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
             figs["map_reliability"] = plots.map_reliability_figure(
                 {m: t.probability for m, t in maps.items()}, gt_map, out / "map_reliability.png",
                 recommended=map_info["method"]).name
+        if ask is not None:
+            figs["ask_for_help"] = ask_for_help_figure(
+                ask["per_method"], out / "ask_for_help.png").name
     timings["total"] = time.perf_counter() - t_all
     metrics: dict = {m: {k: v for k, v in agg[m].items() if k != "params_per_fold"}
                      for m in agg}
@@ -239,6 +250,7 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
         "demonstration": {k: v for k, v in log.meta.items() if not isinstance(v, dict)},
         "lml_selection": lml,
         "map": map_info,
+        **({"ask_for_help": ask} if ask is not None else {}),
         "timings_s": timings,
         "config": config.to_dict(),
         "quick": bool(quick),
@@ -260,7 +272,7 @@ _MAP_CHUNK = MAP_CHUNK_CELLS  # map cells per predict_proba call (a progress ste
 
 def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: dict, cv: dict,
                config: ExperimentConfig, seed: int
-               ) -> tuple[dict[str, TraversabilityMap], dict, np.ndarray | None]:
+               ) -> tuple[dict[str, TraversabilityMap], dict, np.ndarray | None, dict]:
     """The map of every method (median fold hyperparameters, the whole set) over the arena,
     scored against the arena's ground truth brought into the map's odometry frame
     (:func:`terragp.evaluation.traversability_mapscore.ground_truth_map`); the recommended
@@ -277,6 +289,7 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
     gt: dict[str, np.ndarray] = {}
     frame_info: dict = {}
     evidence: dict = {}
+    fits: dict = {}
     for m in methods:
         params = median_hyperparameters(agg[m]["params_per_fold"])
         rep = REPRESENTATION[m]
@@ -290,6 +303,7 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
                                   extent=extent)
         t2 = time.perf_counter()
         maps[m] = tmap
+        fits[m] = fit
         if scored and not gt:
             for frame in FRAMES:
                 gt[frame], frame_info[frame] = ground_truth_map(
@@ -315,4 +329,36 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
                                        "points); cells without points: the rigid alignment"
                                        if scored else None),
                 "frames": frame_info, "label_evidence": evidence, "per_method": per_method}
-    return maps, map_info, gt.get("odom")
+    return maps, map_info, gt.get("odom"), fits
+
+
+#: The GP method the ask-for-help stage also runs when the recommended one is not a GPC.
+ASK_GP_METHOD = "gpc_gestalt_robust"
+
+
+def _ask_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena, maps: dict, fits: dict,
+               gt_map: np.ndarray, recommended: str, config: ExperimentConfig,
+               seed: int) -> dict:
+    """Ask for help (:func:`terragp.evaluation.traversability_ask.ask_for_help_experiment`)
+    with the recommended method, and with :data:`ASK_GP_METHOD` too when that is not a GPC
+    (an SVM's Platt probability has an entropy, but not a GP's); the top level holds the
+    recommended method's curve."""
+    pts = global_points(log)
+    h = arena.half_extent_m
+    extent = (-h, h, -h, h) if h else None
+    run = [recommended]
+    if not recommended.startswith("gpc") and ASK_GP_METHOD in fits:
+        run.append(ASK_GP_METHOD)
+    per: dict = {}
+    for m in run:
+        fit = fits[m]
+        X = ps.features(REPRESENTATION[m])
+        per[m] = ask_for_help_experiment(
+            fit.classifier, X[fit.train_index], ps.y[fit.train_index], pts, maps[m], gt_map,
+            arena, log, config.map_resolution_m, extent, random_state=seed)
+    top = per[recommended]
+    return {**{k: top[k] for k in ("n_questions", "answered", "random", "method")},
+            "per_method": per,
+            "note": ("the recommended method is not a GPC; its questions use the entropy of its "
+                     f"Platt/heuristic probability, and {ASK_GP_METHOD} is reported beside it"
+                     if len(run) > 1 else "")}
