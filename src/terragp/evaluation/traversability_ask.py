@@ -136,12 +136,13 @@ def ask_for_help_figure(results: dict, out_png: str | Path) -> Path:
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 4.0))
-    for m, r in results.items():
-        n = r["n_questions"]
-        ax.plot(n, r["answered"], "o-", label=f"{m}: most uncertain near the path")
-        ax.plot(n, r["random"], "s--", label=f"{m}: random cells")
+    for i, (m, r) in enumerate(results.items()):
+        n, c = r["n_questions"], f"C{i}"  # one colour per method; solid: asked, dashed: random
+        ax.plot(n, r["answered"], "o-", color=c, label=f"{m}: most uncertain near the path")
+        ax.plot(n, r["random"], "s--", color=c, mfc="none", label=f"{m}: random cells")
     ax.set_xlabel("questions answered by the (simulated) operator")
     ax.set_ylabel("map ROC AUC vs ground truth (odom)")
+    ax.set_title("asking for help: the map after the operator's answers", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), fontsize=8, ncol=1)
     fig.tight_layout()
