@@ -145,3 +145,26 @@ def test_gestalt_map_predicts_each_distinct_row_once():
     per = m.p_per_heading
     ok = np.isfinite(per[0]) & np.isfinite(per[2])
     np.testing.assert_allclose(per[0][ok], per[2][ok], atol=1e-6)
+
+
+def test_a_map_from_patches_cut_once_equals_the_map_that_cuts_them():
+    from terragp.terrain.maps import map_patches, traversability_map
+
+    rng = np.random.default_rng(3)
+    pts = np.column_stack([rng.uniform(-3, 3, 6000), rng.uniform(-3, 3, 6000),
+                           0.05 * rng.standard_normal(6000)])
+    pts[pts[:, 0] > 1.0, 2] += 0.4  # a step
+
+    def predict(F):
+        return 1.0 / (1.0 + np.exp(-10.0 * (np.abs(F).max(axis=1) - 0.2)))
+
+    grid = map_patches(pts, resolution_m=0.5, extent=(-2, 2, -2, 2), n_headings=4)
+    for rep in ("height", "gestalt"):
+        direct = traversability_map(pts, predict, rep, resolution_m=0.5, extent=(-2, 2, -2, 2),
+                                    n_headings=4)
+        shared = traversability_map(None, predict, rep, patches=grid)
+        assert direct.coverage > 0.3
+        np.testing.assert_array_equal(shared.probability_per_heading,
+                                      direct.probability_per_heading)
+        np.testing.assert_array_equal(shared.x_m, direct.x_m)
+        np.testing.assert_array_equal(shared.headings, direct.headings)

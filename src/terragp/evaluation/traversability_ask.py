@@ -39,7 +39,7 @@ from terragp.terrain.ask import (
     questions_from_map,
 )
 from terragp.terrain.classifiers import TraversabilityClassifier
-from terragp.terrain.maps import TraversabilityMap, traversability_map
+from terragp.terrain.maps import MapPatches, TraversabilityMap, traversability_map
 
 __all__ = ["N_QUESTIONS", "QUESTION_OUTPUTS", "ask_for_help_experiment", "ask_for_help_figure",
            "random_questions", "simulated_answers", "write_questions"]
@@ -87,8 +87,11 @@ def ask_for_help_experiment(classifier: TraversabilityClassifier, X_train: np.nd
                             resolution_m: float, extent, patch_config=None,
                             n_questions: tuple[int, ...] = N_QUESTIONS,
                             length_scale_m: float = DEFAULT_LENGTH_SCALE_M,
-                            random_state: int = 0) -> dict:
+                            random_state: int = 0, patches: MapPatches | None = None) -> dict:
     """Map ROC AUC after answered and after random questions (module docstring).
+
+    ``patches`` (:func:`terragp.terrain.maps.map_patches` of the same grid as ``tmap``) lets
+    every refit's map reuse the cut patches instead of cutting them again.
 
     Returns
     -------
@@ -122,7 +125,8 @@ def ask_for_help_experiment(classifier: TraversabilityClassifier, X_train: np.nd
                                     patch_config)
             m = traversability_map(points, clf.predict_proba, clf.representation, patch_config,
                                    resolution_m=resolution_m, extent=extent,
-                                   heading_rad=tmap.heading_rad, n_headings=tmap.headings.size)
+                                   heading_rad=tmap.heading_rad, n_headings=tmap.headings.size,
+                                   patches=patches)
             out[name].append(map_scores(m.probability, gt_odom)["roc_auc_vs_ground_truth"])
         if name == "answered":
             out["questions"] = [dict(q, answer=int(a)) for q, a in zip(qs, labels, strict=True)]

@@ -61,6 +61,7 @@ from terragp.terrain.maps import (
     MAP_CHUNK_CELLS,
     TraversabilityMap,
     map_demonstration,
+    map_patches,
     traversability_map,
 )
 from terragp.terrain.model import TraversabilityModel, load_traversability_model
@@ -290,6 +291,8 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
     frame_info: dict = {}
     evidence: dict = {}
     fits: dict = {}
+    # every method's map over the same grid: the patches (most of a map's cost) are cut once
+    grid = map_patches(pts, resolution_m=config.map_resolution_m, extent=extent)
     for m in methods:
         params = median_hyperparameters(agg[m]["params_per_fold"])
         rep = REPRESENTATION[m]
@@ -299,8 +302,7 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
                                  blas_threads=config.blas_threads)
         t1 = time.perf_counter()
         predict = in_chunks(fit.classifier.predict_proba, f"map cells ({m})", _MAP_CHUNK, "cell")
-        tmap = traversability_map(pts, predict, rep, resolution_m=config.map_resolution_m,
-                                  extent=extent)
+        tmap = traversability_map(pts, predict, rep, patches=grid)
         t2 = time.perf_counter()
         maps[m] = tmap
         fits[m] = fit
@@ -350,12 +352,15 @@ def _ask_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena, maps: dict, fi
     if not recommended.startswith("gpc") and ASK_GP_METHOD in fits:
         run.append(ASK_GP_METHOD)
     per: dict = {}
+    grid = map_patches(pts, resolution_m=config.map_resolution_m, extent=extent,
+                       heading_rad=maps[recommended].heading_rad,
+                       n_headings=int(maps[recommended].headings.size))  # cut once, every refit
     for m in run:
         fit = fits[m]
         X = ps.features(REPRESENTATION[m])
         per[m] = ask_for_help_experiment(
             fit.classifier, X[fit.train_index], ps.y[fit.train_index], pts, maps[m], gt_map,
-            arena, log, config.map_resolution_m, extent, random_state=seed)
+            arena, log, config.map_resolution_m, extent, random_state=seed, patches=grid)
     top = per[recommended]
     return {**{k: top[k] for k in ("n_questions", "answered", "random", "method")},
             "per_method": per,

@@ -48,10 +48,12 @@ __all__ = [
     "EXTENT_QUANTILE",
     "MAP_CHUNK_CELLS",
     "MAX_MAP_CELLS",
+    "MapPatches",
     "TraversabilityMap",
     "elevation_grid",
     "map_demonstration",
     "map_extent",
+    "map_patches",
     "traversability_map",
 ]
 
@@ -182,37 +184,39 @@ def _grid_axes(extent: tuple[float, float, float, float],
     return xs, ys
 
 
-def traversability_map(points: np.ndarray, predict_proba: Callable[[np.ndarray], np.ndarray],
-                       representation: str = "height", config: PatchConfig | None = None,
-                       resolution_m: float = 0.5,
-                       extent: tuple[float, float, float, float] | None = None,
-                       heading_rad: float = 0.0,
-                       n_headings: int = DEFAULT_N_HEADINGS) -> TraversabilityMap:
-    """Predict traversability on a grid, at ``n_headings`` headings per cell.
+@dataclass(frozen=True)
+class MapPatches:
+    """The cell-height patches of every map cell at every heading, cut once.
 
-    Parameters
+    A map costs mostly the cutting of its patches (for a GESTALT model nearly all of it); maps
+    of several models over the same points and grid (the reproduction maps every method, then
+    every refit of asking for help) can share one :func:`map_patches` through
+    ``traversability_map(..., patches=)``. The array holds ``K x cells x n^2`` floats: meant for
+    maps of moderate size, the blockwise default of :func:`traversability_map` for the largest.
+
+    Attributes
     ----------
-    points : ndarray of shape (M, 3)
-        Gravity-aligned points in ``odom``.
-    predict_proba : callable
-        Features (P, D) -> p(untraversable) (P,).
-    representation : {"height", "gestalt"}
-    config : PatchConfig, optional
-    resolution_m : float
-        Map cell size (m).
-    extent : (xmin, xmax, ymin, ymax), optional
-        Default: :func:`map_extent` of the points (their bounding box without stray points).
-    heading_rad : float
-        The first heading (rad in ``odom``); the others follow every ``2 pi / n_headings``.
-    n_headings : int
-        Headings per cell (>= 1). ``probability`` is the worst of them.
-
-    Raises
-    ------
-    InputError
-        Bad points, resolution, representation or ``n_headings``, or a grid of more than
-        :data:`MAX_MAP_CELLS` cells.
+    x_m, y_m : ndarray
+        Cell centres.
+    headings_rad : ndarray of shape (K,)
+    heights : ndarray of shape (K, nx * ny, n_cells ** 2)
+        NaN rows where the patch is incomplete.
+    config : PatchConfig
+    n_points : int
     """
+
+    x_m: np.ndarray
+    y_m: np.ndarray
+    headings_rad: np.ndarray
+    heights: np.ndarray
+    config: PatchConfig
+    n_points: int
+
+
+def _map_grid(points: np.ndarray, config: PatchConfig | None, resolution_m: float,
+              extent: tuple[float, float, float, float] | None, heading_rad: float,
+              n_headings: int):
+    """Checked points, the grid's axes and cell poses and the headings of a map."""
     cfg = config or PatchConfig()
     P = np.asarray(points, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3:
@@ -222,9 +226,6 @@ def traversability_map(points: np.ndarray, predict_proba: Callable[[np.ndarray],
         raise InputError("no finite points to map (empty or all-NaN cloud)")
     if not resolution_m > 0:
         raise InputError(f"resolution_m={resolution_m} must be > 0")
-    if representation not in ("height", "gestalt"):
-        raise InputError(f"unknown representation {representation!r}; expected 'height' or "
-                         "'gestalt'")
     if isinstance(n_headings, bool) or not isinstance(n_headings, (int, np.integer)) \
             or n_headings < 1:
         raise InputError(f"n_headings={n_headings!r} must be an integer >= 1")
@@ -237,10 +238,79 @@ def traversability_map(points: np.ndarray, predict_proba: Callable[[np.ndarray],
         raise InputError("a map needs PatchConfig(height_reference='support'): map poses have no "
                          "robot height of their own")
     headings = float(heading_rad) + 2.0 * np.pi * np.arange(int(n_headings)) / int(n_headings)
-    per = np.full((headings.size, X.size), np.nan)
-    for a in range(0, X.size, _PATCH_BLOCK):  # a block of cells at a time: bounded memory
-        b = min(a + _PATCH_BLOCK, X.size)
-        h, _ = extract_patches_at_headings(P, pos[a:b], headings, cfg)  # (K, B, n*n)
+    return cfg, P, xs, ys, pos, headings
+
+
+def map_patches(points: np.ndarray, config: PatchConfig | None = None, resolution_m: float = 0.5,
+                extent: tuple[float, float, float, float] | None = None,
+                heading_rad: float = 0.0,
+                n_headings: int = DEFAULT_N_HEADINGS) -> MapPatches:
+    """Cut the patches of every cell of a map at every heading once (:class:`MapPatches`;
+    parameters and errors as :func:`traversability_map`)."""
+    cfg, P, xs, ys, pos, headings = _map_grid(points, config, resolution_m, extent, heading_rad,
+                                              n_headings)
+    H = np.full((headings.size, pos.shape[0], cfg.n_cells ** 2), np.nan)
+    for a in range(0, pos.shape[0], _PATCH_BLOCK):
+        b = min(a + _PATCH_BLOCK, pos.shape[0])
+        H[:, a:b], _ = extract_patches_at_headings(P, pos[a:b], headings, cfg)
+    return MapPatches(xs, ys, headings, H, cfg, int(P.shape[0]))
+
+
+def traversability_map(points: np.ndarray | None,
+                       predict_proba: Callable[[np.ndarray], np.ndarray],
+                       representation: str = "height", config: PatchConfig | None = None,
+                       resolution_m: float = 0.5,
+                       extent: tuple[float, float, float, float] | None = None,
+                       heading_rad: float = 0.0,
+                       n_headings: int = DEFAULT_N_HEADINGS,
+                       patches: MapPatches | None = None) -> TraversabilityMap:
+    """Predict traversability on a grid, at ``n_headings`` headings per cell.
+
+    Parameters
+    ----------
+    points : ndarray of shape (M, 3)
+        Gravity-aligned points in ``odom`` (ignored with ``patches``).
+    predict_proba : callable
+        Features (P, D) -> p(untraversable) (P,).
+    representation : {"height", "gestalt"}
+    config : PatchConfig, optional
+    resolution_m : float
+        Map cell size (m).
+    extent : (xmin, xmax, ymin, ymax), optional
+        Default: :func:`map_extent` of the points (their bounding box without stray points).
+    heading_rad : float
+        The first heading (rad in ``odom``); the others follow every ``2 pi / n_headings``.
+    n_headings : int
+        Headings per cell (>= 1). ``probability`` is the worst of them.
+    patches : MapPatches, optional
+        Patches already cut by :func:`map_patches` (then they define the grid, the headings and
+        the patch configuration); by default they are cut here, a block of cells at a time.
+
+    Raises
+    ------
+    InputError
+        Bad points, resolution, representation or ``n_headings``, or a grid of more than
+        :data:`MAX_MAP_CELLS` cells.
+    """
+    if representation not in ("height", "gestalt"):
+        raise InputError(f"unknown representation {representation!r}; expected 'height' or "
+                         "'gestalt'")
+    if patches is None:
+        if points is None:
+            raise InputError("traversability_map needs points, or patches from map_patches")
+        cfg, P, xs, ys, pos, headings = _map_grid(points, config, resolution_m, extent,
+                                                  heading_rad, n_headings)
+        n_points, n_cells = int(P.shape[0]), pos.shape[0]
+    else:
+        cfg, xs, ys, headings = patches.config, patches.x_m, patches.y_m, patches.headings_rad
+        n_points, n_cells = patches.n_points, patches.heights.shape[1]
+    per = np.full((headings.size, n_cells), np.nan)
+    for a in range(0, n_cells, _PATCH_BLOCK):  # a block of cells at a time: bounded memory
+        b = min(a + _PATCH_BLOCK, n_cells)
+        if patches is None:
+            h, _ = extract_patches_at_headings(P, pos[a:b], headings, cfg)  # (K, B, n*n)
+        else:
+            h = patches.heights[:, a:b]
         h = h.reshape(-1, h.shape[-1])
         ok = np.all(np.isfinite(h), axis=1)
         if ok.any():
@@ -249,16 +319,17 @@ def traversability_map(points: np.ndarray, predict_proba: Callable[[np.ndarray],
             block = np.full(h.shape[0], np.nan)
             block[ok] = _predict_distinct(predict_proba, feats)
             per[:, a:b] = block.reshape(headings.size, b - a)
+    shape = (xs.size, ys.size)
     seen = np.any(np.isfinite(per), axis=0)
-    worst = np.full(X.size, np.nan)
-    best = np.full(X.size, np.nan)
+    worst = np.full(n_cells, np.nan)
+    best = np.full(n_cells, np.nan)
     worst[seen] = np.nanmax(per[:, seen], axis=0)  # the conservative layer
     best[seen] = np.nanmin(per[:, seen], axis=0)
     ent = np.where(seen, normalized_entropy(np.nan_to_num(worst)), np.nan)
-    return TraversabilityMap(xs, ys, worst.reshape(X.shape), ent.reshape(X.shape),
-                             float(headings[0]), n_points=int(P.shape[0]),
-                             probability_best=best.reshape(X.shape),
-                             probability_per_heading=per.reshape((headings.size,) + X.shape),
+    return TraversabilityMap(xs, ys, worst.reshape(shape), ent.reshape(shape),
+                             float(headings[0]), n_points=n_points,
+                             probability_best=best.reshape(shape),
+                             probability_per_heading=per.reshape((headings.size,) + shape),
                              headings_rad=headings)
 
 
