@@ -82,7 +82,8 @@ def random_questions(tmap: TraversabilityMap, n: int, random_state: int = 0) -> 
 
 
 def ask_for_help_experiment(classifier: TraversabilityClassifier, X_train: np.ndarray,
-                            y_train: np.ndarray, points: np.ndarray, tmap: TraversabilityMap,
+                            y_train: np.ndarray, points: np.ndarray | None,
+                            tmap: TraversabilityMap,
                             gt_odom: np.ndarray, arena, log: DemonstrationLog,
                             resolution_m: float, extent, patch_config=None,
                             n_questions: tuple[int, ...] = N_QUESTIONS,
@@ -122,7 +123,7 @@ def ask_for_help_experiment(classifier: TraversabilityClassifier, X_train: np.nd
                 out[name].append(base)
                 continue
             clf, _, _ = add_answers(classifier, X_train, y_train, points, qs[:k], labels[:k],
-                                    patch_config)
+                                    patch_config, patches=patches)
             m = traversability_map(points, clf.predict_proba, clf.representation, patch_config,
                                    resolution_m=resolution_m, extent=extent,
                                    heading_rad=tmap.heading_rad, n_headings=tmap.headings.size,

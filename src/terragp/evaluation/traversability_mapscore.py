@@ -9,9 +9,12 @@ trajectory (:func:`cell_world_poses`):
   robot truly stood at ``(g_k, phi_k)`` (``DemonstrationLog.ground_truth``); a point the cloud
   put at ``q`` in ``odom`` truly lies at ``A_k(q) = R(phi_k - psi_k) (q - o_k) + g_k`` (planar;
   the gravity-aligned roll and pitch are the IMU's in both);
-* a map cell's world position is the mean of ``A_k(cell centre)`` over the clouds whose points
-  fall in the cell, weighted by their number of points; its world heading is the map's heading
-  plus the same weighted (circular) mean of ``phi_k - psi_k``;
+* a map cut by visit (:func:`terragp.terrain.maps.map_patches_by_visit`, the reproduction's
+  default) places each cell with its visit cloud ``k``: ``A_k(cell centre)``, heading offset
+  ``phi_k - psi_k`` (``cell_stamp_ns``);
+* otherwise a map cell's world position is the mean of ``A_k(cell centre)`` over the clouds
+  whose points fall in the cell, weighted by their number of points; its world heading is the
+  map's heading plus the same weighted (circular) mean of ``phi_k - psi_k``;
 * a cell without any point of its own (its patch is complete from the neighbouring points) takes
   the single rigid alignment of the odometry positions to the true ones (least squares,
   :func:`rigid_alignment_2d`).
@@ -42,6 +45,7 @@ __all__ = [
     "ground_truth_map",
     "label_evidence",
     "map_scores",
+    "noisy_label_log_loss",
     "recommend_method",
     "rigid_alignment_2d",
 ]
@@ -128,7 +132,7 @@ def _cloud_points(log: DemonstrationLog) -> tuple[list[np.ndarray], np.ndarray]:
 
 
 def cell_world_poses(log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndarray,
-                     resolution_m: float) -> CellFrame:
+                     resolution_m: float, cell_stamp_ns: np.ndarray | None = None) -> CellFrame:
     """The world position and heading offset of every cell of a map in ``odom``.
 
     See the module docstring for the transform. Needs ``log.ground_truth`` (simulated logs).
@@ -140,6 +144,10 @@ def cell_world_poses(log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndarray,
         Cell centres in ``odom`` (:class:`terragp.terrain.maps.TraversabilityMap`).
     resolution_m : float
         Cell size.
+    cell_stamp_ns : ndarray of shape (nx * ny,), optional
+        A map cut by visit (``MapPatches.cell_stamp_ns``): each cell with a stamp > 0 takes the
+        transform ``A_k`` of that one stamp (the odometry that placed its patches), the others
+        the weighted mean above.
 
     Returns
     -------
@@ -187,6 +195,21 @@ def cell_world_poses(log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndarray,
     wx = np.where(has, SX / np.maximum(W, 1), rig[:, 0])
     wy = np.where(has, SY / np.maximum(W, 1), rig[:, 1])
     wyaw = np.where(has, np.arctan2(SS, SC), yaw0)
+    if cell_stamp_ns is not None:
+        cs = np.asarray(cell_stamp_ns, dtype=np.int64).ravel()
+        if cs.size != nx * ny:
+            raise InputError(f"cell_stamp_ns has {cs.size} entries for a map of {nx} x {ny} "
+                             f"cells")
+        own = cs > 0
+        if own.any():
+            o_p, o_y = interpolate_poses(log.odometry, cs[own])
+            g_p, g_y = interpolate_poses(log.ground_truth, cs[own])
+            d = g_y - o_y
+            c, s_ = np.cos(d), np.sin(d)
+            rel = q[own] - o_p[:, :2]
+            wx[own] = c * rel[:, 0] - s_ * rel[:, 1] + g_p[:, 0]  # A_k(q), one visit's k
+            wy[own] = s_ * rel[:, 0] + c * rel[:, 1] + g_p[:, 1]
+            wyaw[own] = np.arctan2(np.sin(d), np.cos(d))
     return CellFrame(wx.reshape(nx, ny), wy.reshape(nx, ny), wyaw.reshape(nx, ny),
                      W.astype(np.int64).reshape(nx, ny),
                      {"yaw_rad": yaw0, "t_m": [float(t[0]), float(t[1])], "rms_m": rms})
@@ -194,8 +217,8 @@ def cell_world_poses(log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndarray,
 
 def ground_truth_map(arena, log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndarray,
                      resolution_m: float, heading_rad: float = 0.0,
-                     frame: str = "odom", headings_rad: np.ndarray | None = None
-                     ) -> tuple[np.ndarray, dict]:
+                     frame: str = "odom", headings_rad: np.ndarray | None = None,
+                     cell_stamp_ns: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """The simulator's ground truth (1 = untraversable) of every cell of a map in ``odom``.
 
     With ``headings_rad`` (a map drawn at several headings, whose ``probability`` is the worst
@@ -219,6 +242,9 @@ def ground_truth_map(arena, log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndar
     headings_rad : ndarray of shape (K,), optional
         All headings of the map in ``odom`` (``TraversabilityMap.headings_rad``); overrides
         ``heading_rad``.
+    cell_stamp_ns : ndarray of shape (nx * ny,), optional
+        A map cut by visit: each cell through the odometry of its own visit
+        (:func:`cell_world_poses`; ``frame="odom"`` only).
 
     Returns
     -------
@@ -234,7 +260,7 @@ def ground_truth_map(arena, log: DemonstrationLog, x_m: np.ndarray, y_m: np.ndar
     if frame == "world" or X.size == 0:
         wx, wy, wyaw = X, Y, np.full(X.shape, float(heading_rad))
     else:
-        cf = cell_world_poses(log, x_m, y_m, resolution_m)
+        cf = cell_world_poses(log, x_m, y_m, resolution_m, cell_stamp_ns)
         info["rigid"] = cf.rigid
         if frame == "rigid":
             R = np.array([[np.cos(cf.rigid["yaw_rad"]), -np.sin(cf.rigid["yaw_rad"])],
@@ -298,6 +324,42 @@ def _binary_log_loss(y: np.ndarray, p: np.ndarray, eps: float = 1e-6) -> float:
     return float(-np.mean(y * np.log(p) + (1.0 - y) * np.log1p(-p)))
 
 
+def noisy_label_log_loss(y: np.ndarray, p: np.ndarray, eps: float = 1e-6,
+                         max_flip: float = 0.99) -> tuple[float, float]:
+    """Log loss of predictions against labels some of whose "untraversable" are wrong.
+
+    The demonstration's untraversable labels are the poses ahead of a button press, and many of
+    them are truly traversable; its traversable labels (driven poses) are nearly always right.
+    With ``rho`` the probability that a truly traversable patch is labelled untraversable (a
+    one-sided, class-conditional noise model), a prediction ``p`` of the terrain implies the
+    label probability ``P(label 1) = p + rho (1 - p)``, ``P(label 0) = (1 - rho)(1 - p)``.
+    ``rho`` is fitted to the labels by maximum likelihood (bounded 1-D search) and the loss is
+    the mean negative log-likelihood there: a method that calls a mislabelled patch traversable
+    is no longer charged ``-log(eps)`` for being right.
+
+    Returns
+    -------
+    loss : float
+    rho : float
+        The fitted flip probability.
+    """
+    from scipy.optimize import minimize_scalar
+
+    pc = np.clip(np.asarray(p, dtype=float), eps, 1.0 - eps)
+    yy = np.asarray(y, dtype=float)
+
+    def nll(rho: float) -> float:
+        return float(-np.mean(yy * np.log(pc + rho * (1.0 - pc))
+                              + (1.0 - yy) * (np.log1p(-rho) + np.log1p(-pc))))
+
+    res = minimize_scalar(nll, bounds=(0.0, max_flip), method="bounded",
+                          options={"xatol": 1e-6})
+    rho = float(res.x)
+    if nll(0.0) <= nll(rho):  # the bound's end, which the bounded search never evaluates
+        rho = 0.0
+    return nll(rho), rho
+
+
 def recommend_method(per_method: dict) -> tuple[str, dict]:
     """The method with the lowest pooled out-of-fold log loss on the labelled patches.
 
@@ -320,7 +382,9 @@ def recommend_method(per_method: dict) -> tuple[str, dict]:
     for m, r in per_method.items():
         y, p = np.asarray(r["y"]), np.asarray(r["p"], dtype=float)
         auc = float(roc_auc_score(y, p)) if 0 < y.sum() < y.size else float("nan")
-        scores[m] = {"validation_log_loss": _binary_log_loss(y, p), "validation_roc_auc": auc}
+        nl, rho = noisy_label_log_loss(y, p)
+        scores[m] = {"validation_log_loss": _binary_log_loss(y, p), "validation_roc_auc": auc,
+                     "validation_noisy_label_log_loss": nl, "validation_label_flip": rho}
     best = min(scores, key=lambda m: (scores[m]["validation_log_loss"], m))
     return best, scores
 

@@ -80,6 +80,13 @@ class ExperimentConfig(SelectionConfig):
         Folds on which the LML selection is also run (0 to skip).
     map_resolution_m : float
         Cell size of the reproduction's traversability map (m).
+    map_patches : {"visit", "all"}
+        How the map's patches are cut: each cell from the clouds of its last visit, as the
+        training patches are (:func:`terragp.terrain.maps.map_patches_by_visit`, the default),
+        or from all clouds at once (``"all"``, :func:`terragp.terrain.maps.map_patches`).
+    map_max_train : int or None
+        Stratified subsample of the whole patch set for each map model's fit (None: all of
+        them; ``max_train`` is the folds').
     blas_threads : int or None
         BLAS threads during the fits (None: the library default).
     """
@@ -90,11 +97,15 @@ class ExperimentConfig(SelectionConfig):
     n_select: int = 400
     lml_folds: int = 10
     map_resolution_m: float = 0.5
+    map_patches: str = "visit"
+    map_max_train: int | None = None
     blas_threads: int | None = 1
 
     def __post_init__(self) -> None:
         for m in self.methods:
             check_method(m)
+        if self.map_patches not in ("visit", "all"):
+            raise InputError(f"map_patches={self.map_patches!r}; expected 'visit' or 'all'")
         if self.n_folds < 3:
             raise InputError(f"n_folds={self.n_folds} must be >= 3 (train, validate, test)")
 

@@ -26,6 +26,7 @@ import platform
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -59,13 +60,15 @@ from terragp.terrain.classifiers import REPRESENTATION
 from terragp.terrain.logfile import load_demonstration
 from terragp.terrain.maps import (
     MAP_CHUNK_CELLS,
+    MapPatches,
     TraversabilityMap,
     map_demonstration,
     map_patches,
+    map_patches_by_visit,
     traversability_map,
 )
 from terragp.terrain.model import TraversabilityModel, load_traversability_model
-from terragp.terrain.patches import PatchSet, build_patch_set, global_points
+from terragp.terrain.patches import PatchSet, build_patch_set, global_points, placed_clouds
 from terragp.terrain.training import fit_traversability
 
 __all__ = ["build_patches", "draw_map", "evaluate_model", "reproduce_traversability"]
@@ -182,7 +185,8 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
         Gets ``report.md``, ``metrics.json``, ``fig9a_roc.png``, ``fig9b_pr.png``,
         ``fig9c_rejection.png``, ``fig10_entropy.png``, ``map.png`` (the recommended method's
         map beside the ground truth), ``maps_per_method.png`` (every method's map) and
-        ``map_reliability.png`` (every method's map against the ground truth) and
+        ``map_reliability.png`` (every method's map against the ground truth),
+        ``validation_predictions.npz`` (the protocol's out-of-fold predictions) and
         ``ask_for_help.png`` (map ROC AUC after answered and random questions;
         ``metrics.json`` key ``ask_for_help``).
     quick : bool
@@ -216,12 +220,13 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
     agg = summarize_folds(cv)
     lml = summarize_lml(cv)
     with stage("map", timings), limit_blas_threads(config.blas_threads):
-        maps, map_info, gt_map, fits = _map_stage(log, ps, arena, agg, cv, config, seed)
+        maps, map_info, gt_map, fits, grid = _map_stage(log, ps, arena, agg, cv, config,
+                                                        seed)
     ask: dict | None = None
     if gt_map is not None and arena is not None:
         with stage("ask_for_help", timings), limit_blas_threads(config.blas_threads):
-            ask = _ask_stage(log, ps, arena, maps, fits, gt_map, map_info["method"], config,
-                             seed)
+            ask = _ask_stage(log, ps, arena, maps, fits, grid, gt_map, map_info["method"],
+                             config, seed)
     with stage("figures", timings):
         figs = plots.traversability_figures(cv["per_method"], out)
         plots.traversability_map_figure(maps[map_info["method"]], log, out / "map.png",
@@ -260,6 +265,7 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
         "platform": {"python": sys.version.split()[0], "machine": platform.machine(),
                      "processor": platform.processor()},
     })
+    _save_validation_predictions(out / "validation_predictions.npz", cv, ps)
     with atomic_write(out / "metrics.json") as tmp:
         tmp.write_text(json.dumps(metrics, indent=2, default=float))
     with atomic_write(out / "report.md") as tmp:
@@ -268,18 +274,35 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
     return metrics
 
 
+def _save_validation_predictions(path: Path, cv: dict, ps: PatchSet) -> None:
+    """The protocol's out-of-fold predictions, for a user to check a recommendation:
+    ``patch_index`` (into the patch set, test folds in order), ``fold``, ``y`` (the
+    demonstration labels), ``gt_untraversable`` (-1 where unknown), ``ahead_m``, ``source``
+    and ``p_<method>`` (each patch predicted once by a model that did not see it)."""
+    idx = np.concatenate([np.asarray(f, dtype=np.int64) for f in cv["folds"]])
+    arrays: dict[str, Any] = {
+        "patch_index": idx, "y": ps.y[idx], "gt_untraversable": ps.gt_untraversable[idx],
+        "ahead_m": ps.ahead_m[idx], "source": ps.source[idx]}
+    for m, r in cv["per_method"].items():
+        if np.array_equal(np.asarray(r["y"]), ps.y[idx]):
+            arrays[f"p_{m}"] = np.asarray(r["p"], dtype=float)
+            arrays["fold"] = np.asarray(r["fold_id"], dtype=np.int64)
+    with atomic_write(path) as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+
+
 _MAP_CHUNK = MAP_CHUNK_CELLS  # map cells per predict_proba call (a progress step)
 
 
 def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: dict, cv: dict,
                config: ExperimentConfig, seed: int
-               ) -> tuple[dict[str, TraversabilityMap], dict, np.ndarray | None, dict]:
+               ) -> tuple[dict[str, TraversabilityMap], dict, np.ndarray | None, dict,
+                          MapPatches]:
     """The map of every method (median fold hyperparameters, the whole set) over the arena,
     scored against the arena's ground truth brought into the map's odometry frame
     (:func:`terragp.evaluation.traversability_mapscore.ground_truth_map`); the recommended
     method is chosen on the protocol's out-of-fold predictions alone
     (:func:`~terragp.evaluation.traversability_mapscore.recommend_method`)."""
-    pts = global_points(log)
     methods = [m for m in config.methods if m in agg]
     best, validation = recommend_method({m: cv["per_method"][m] for m in methods})
     h = arena.half_extent_m if arena is not None else None
@@ -292,13 +315,14 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
     evidence: dict = {}
     fits: dict = {}
     # every method's map over the same grid: the patches (most of a map's cost) are cut once
-    grid = map_patches(pts, resolution_m=config.map_resolution_m, extent=extent)
+    grid = reproduction_map_patches(log, config, extent)
+    pts = None
     for m in methods:
         params = median_hyperparameters(agg[m]["params_per_fold"])
         rep = REPRESENTATION[m]
         t0 = time.perf_counter()
         fit = fit_traversability(ps.features(rep), ps.y, m, params=params,
-                                 max_train=config.max_train, random_state=seed,
+                                 max_train=config.map_max_train, random_state=seed,
                                  blas_threads=config.blas_threads)
         t1 = time.perf_counter()
         predict = in_chunks(fit.classifier.predict_proba, f"map cells ({m})", _MAP_CHUNK, "cell")
@@ -310,7 +334,8 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
             for frame in FRAMES:
                 gt[frame], frame_info[frame] = ground_truth_map(
                     arena, log, tmap.x_m, tmap.y_m, config.map_resolution_m,
-                    tmap.heading_rad, frame=frame, headings_rad=tmap.headings)
+                    tmap.heading_rad, frame=frame, headings_rad=tmap.headings,
+                    cell_stamp_ns=grid.cell_stamp_ns if frame == "odom" else None)
         r: dict = ({"coverage": tmap.coverage} if not scored
                    else map_scores(tmap.probability, gt["odom"]))
         if scored:
@@ -326,12 +351,29 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
         per_method[m] = r
     map_info = {"method": best, **per_method[best],
                 "recommended_by": RECOMMEND_CRITERION,
-                "ground_truth_frame": ("odom: each cell through the odometry-to-world transforms "
-                                       "of the clouds whose points fall in it (weighted by "
-                                       "points); cells without points: the rigid alignment"
+                "patches": (f"by visit: each cell from the last {grid.config.history_frames} "
+                            "clouds up to the last one that saw it"
+                            if config.map_patches == "visit" else "all clouds at once"),
+                "ground_truth_frame": (("odom: each cell through the odometry-to-world "
+                                        "transform at the stamp of its visit's last cloud"
+                                        if grid.cell_stamp_ns is not None else
+                                        "odom: each cell through the odometry-to-world "
+                                        "transforms of the clouds whose points fall in it "
+                                        "(weighted by points); cells without points: the rigid "
+                                        "alignment")
                                        if scored else None),
                 "frames": frame_info, "label_evidence": evidence, "per_method": per_method}
-    return maps, map_info, gt.get("odom"), fits
+    return maps, map_info, gt.get("odom"), fits, grid
+
+
+def reproduction_map_patches(log: DemonstrationLog, config: ExperimentConfig,
+                             extent: tuple[float, float, float, float] | None) -> MapPatches:
+    """The map patches of the reproduction (``config.map_patches``: by visit, or all clouds)."""
+    if config.map_patches == "visit":
+        clouds, stamps = placed_clouds(log)
+        return map_patches_by_visit(clouds, stamps, resolution_m=config.map_resolution_m,
+                                    extent=extent)
+    return map_patches(global_points(log), resolution_m=config.map_resolution_m, extent=extent)
 
 
 #: The GP method the ask-for-help stage also runs when the recommended one is not a GPC.
@@ -339,27 +381,23 @@ ASK_GP_METHOD = "gpc_gestalt_robust"
 
 
 def _ask_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena, maps: dict, fits: dict,
-               gt_map: np.ndarray, recommended: str, config: ExperimentConfig,
-               seed: int) -> dict:
+               grid: MapPatches, gt_map: np.ndarray, recommended: str,
+               config: ExperimentConfig, seed: int) -> dict:
     """Ask for help (:func:`terragp.evaluation.traversability_ask.ask_for_help_experiment`)
     with the recommended method, and with :data:`ASK_GP_METHOD` too when that is not a GPC
     (an SVM's Platt probability has an entropy, but not a GP's); the top level holds the
     recommended method's curve."""
-    pts = global_points(log)
-    h = arena.half_extent_m
-    extent = (-h, h, -h, h) if h else None
     run = [recommended]
     if not recommended.startswith("gpc") and ASK_GP_METHOD in fits:
         run.append(ASK_GP_METHOD)
     per: dict = {}
-    grid = map_patches(pts, resolution_m=config.map_resolution_m, extent=extent,
-                       heading_rad=maps[recommended].heading_rad,
-                       n_headings=int(maps[recommended].headings.size))  # cut once, every refit
+    h = arena.half_extent_m
+    extent = (-h, h, -h, h) if h else None
     for m in run:
         fit = fits[m]
         X = ps.features(REPRESENTATION[m])
         per[m] = ask_for_help_experiment(
-            fit.classifier, X[fit.train_index], ps.y[fit.train_index], pts, maps[m], gt_map,
+            fit.classifier, X[fit.train_index], ps.y[fit.train_index], None, maps[m], gt_map,
             arena, log, config.map_resolution_m, extent, random_state=seed, patches=grid)
     top = per[recommended]
     return {**{k: top[k] for k in ("n_questions", "answered", "random", "method")},

@@ -34,7 +34,12 @@ from terragp.errors import InputError
 from terragp.logs import DemonstrationLog
 from terragp.terrain.classifiers import TraversabilityClassifier
 from terragp.terrain.gestalt import gestalt_features
-from terragp.terrain.maps import DEFAULT_N_HEADINGS, TraversabilityMap, map_demonstration
+from terragp.terrain.maps import (
+    DEFAULT_N_HEADINGS,
+    MapPatches,
+    TraversabilityMap,
+    map_demonstration,
+)
 from terragp.terrain.model import TraversabilityModel
 from terragp.terrain.patches import PatchConfig, extract_patches
 from terragp.terrain.uncertainty import normalized_entropy
@@ -165,9 +170,12 @@ def propose_questions(model: TraversabilityModel, log: DemonstrationLog, n: int 
     return questions_from_map(tmap, path, n, length_scale_m), tmap
 
 
-def question_features(points: np.ndarray, questions: list[dict], representation: str,
-                      config: PatchConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The features of the questions' poses, cut from ``points`` as the map cut them.
+def question_features(points: np.ndarray | None, questions: list[dict], representation: str,
+                      config: PatchConfig | None = None, patches: MapPatches | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The features of the questions' poses, cut from ``points`` as the map cut them, or taken
+    from the map's own patches (``patches``: the cell ``ix, iy`` at ``heading_index``, which
+    a map cut by visit needs: its patches are not those of all points at once).
 
     Returns
     -------
@@ -180,17 +188,24 @@ def question_features(points: np.ndarray, questions: list[dict], representation:
     if not questions:
         return np.zeros((0, cfg.n_cells ** 2 if representation == "height" else 3)), \
             np.zeros(0, dtype=bool)
-    pos = np.array([[q["x_m"], q["y_m"], 0.0] for q in questions])
-    yaw = np.array([q["yaw_rad"] for q in questions])
-    h, _ = extract_patches(points, pos, yaw, cfg)
+    if patches is not None:
+        ny = patches.y_m.size
+        h = np.stack([patches.heights[int(q["heading_index"]), int(q["ix"]) * ny + int(q["iy"])]
+                      for q in questions])
+    elif points is None:
+        raise InputError("question_features needs the points or the map's patches")
+    else:
+        pos = np.array([[q["x_m"], q["y_m"], 0.0] for q in questions])
+        yaw = np.array([q["yaw_rad"] for q in questions])
+        h, _ = extract_patches(points, pos, yaw, cfg)
     ok = np.all(np.isfinite(h), axis=1)
     X = h[ok] if representation == "height" else gestalt_features(h[ok], cfg.cell_size_m)
     return X, ok
 
 
 def add_answers(classifier: TraversabilityClassifier, X_train: np.ndarray, y_train: np.ndarray,
-                points: np.ndarray, questions: list[dict], labels: np.ndarray,
-                config: PatchConfig | None = None
+                points: np.ndarray | None, questions: list[dict], labels: np.ndarray,
+                config: PatchConfig | None = None, patches: MapPatches | None = None
                 ) -> tuple[TraversabilityClassifier, np.ndarray, np.ndarray]:
     """Add answered questions to a training set and refit the classifier on the union.
 
@@ -211,6 +226,8 @@ def add_answers(classifier: TraversabilityClassifier, X_train: np.ndarray, y_tra
     labels : ndarray of shape (len(questions),)
         The answers, 1 = untraversable.
     config : PatchConfig, optional
+    patches : MapPatches, optional
+        The map's patches the questions were asked on (:func:`question_features`).
 
     Returns
     -------
@@ -224,7 +241,7 @@ def add_answers(classifier: TraversabilityClassifier, X_train: np.ndarray, y_tra
         raise InputError(f"{lab.size} labels for {len(questions)} questions")
     if not np.all(np.isin(lab, (0, 1))):
         raise InputError("labels must be 0 (traversable) or 1 (untraversable)")
-    Xq, ok = question_features(points, questions, classifier.representation, config)
+    Xq, ok = question_features(points, questions, classifier.representation, config, patches)
     X = np.vstack([np.asarray(X_train, dtype=float), Xq])
     y = np.concatenate([np.asarray(y_train).astype(np.int64), lab[ok]])
     new = replace(classifier, params=dict(classifier.params), scaler_=None, estimator_=None,

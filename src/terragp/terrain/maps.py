@@ -3,10 +3,15 @@
 Every cell of a regular grid (cell side ``resolution_m``, as ``nav_msgs/MapMetaData``) over the
 mapped area is a hypothetical robot pose at each of ``n_headings`` headings (default
 :data:`DEFAULT_N_HEADINGS` = 8, ``heading_rad + 2 pi k / K`` in ``odom``); each pose's
-cell-height patch is cut from all clouds of the log placed by the odometry
-(:func:`terragp.terrain.global_points`), exactly as the training patches are (in the robot's
-frame, so the patch turns with the heading), and a trained classifier gives p(untraversable) per
-heading. The map's ``probability`` is the **worst heading** (the largest p among the headings
+cell-height patch is cut in the robot's frame (so the patch turns with the heading) from clouds
+placed by the odometry, and a trained classifier gives p(untraversable) per heading. Which
+clouds: :func:`map_demonstration` and the reproduction cut each cell **by visit**
+(:func:`map_patches_by_visit`: the ``history_frames`` clouds up to the one that saw the cell
+best, as a training patch is cut from the clouds before its pose), so that odometry drift
+between two visits of a place never draws a false step into one patch; :func:`map_patches` and
+:func:`traversability_map` on a point array cut from all points at once.
+
+The map's ``probability`` is the **worst heading** (the largest p among the headings
 with a complete patch: what a conservative costmap needs), ``probability_best`` the best one,
 ``probability_per_heading`` all of them; ``entropy`` is the normalized entropy (seed 000, Sec. V)
 of ``probability``. A cell is NaN where no heading has a complete patch (never seen, or seen too
@@ -28,7 +33,7 @@ so, with the numbers, before anything is allocated.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -39,7 +44,11 @@ from terragp.errors import InputError
 from terragp.logs import DemonstrationLog
 from terragp.terrain.gestalt import gestalt_features
 from terragp.terrain.model import TraversabilityModel
-from terragp.terrain.patches import PatchConfig, extract_patches_at_headings, global_points
+from terragp.terrain.patches import (
+    PatchConfig,
+    extract_patches_at_headings,
+    placed_clouds,
+)
 from terragp.terrain.uncertainty import normalized_entropy
 
 __all__ = [
@@ -54,6 +63,7 @@ __all__ = [
     "map_demonstration",
     "map_extent",
     "map_patches",
+    "map_patches_by_visit",
     "traversability_map",
 ]
 
@@ -203,6 +213,10 @@ class MapPatches:
         NaN rows where the patch is incomplete.
     config : PatchConfig
     n_points : int
+    cell_stamp_ns : ndarray of shape (nx * ny,), int64, or None
+        Patches cut by visit (:func:`map_patches_by_visit`): the stamp of the last cloud of the
+        window each cell's patches were cut from (the odometry at that time placed them), 0
+        where no cloud saw the cell; None when cut from all points at once.
     """
 
     x_m: np.ndarray
@@ -211,6 +225,7 @@ class MapPatches:
     heights: np.ndarray
     config: PatchConfig
     n_points: int
+    cell_stamp_ns: np.ndarray | None = None
 
 
 def _map_grid(points: np.ndarray, config: PatchConfig | None, resolution_m: float,
@@ -254,6 +269,116 @@ def map_patches(points: np.ndarray, config: PatchConfig | None = None, resolutio
         b = min(a + _PATCH_BLOCK, pos.shape[0])
         H[:, a:b], _ = extract_patches_at_headings(P, pos[a:b], headings, cfg)
     return MapPatches(xs, ys, headings, H, cfg, int(P.shape[0]))
+
+
+def map_patches_by_visit(clouds: Sequence[np.ndarray], stamp_ns: np.ndarray,
+                         config: PatchConfig | None = None, resolution_m: float = 0.5,
+                         extent: tuple[float, float, float, float] | None = None,
+                         heading_rad: float = 0.0,
+                         n_headings: int = DEFAULT_N_HEADINGS, choose: str = "densest",
+                         fallback: bool = True) -> MapPatches:
+    """Cut every map cell's patches from one visit: the clouds the robot had when it last saw
+    the cell, as the training patches are cut.
+
+    A training patch is cut from the last ``config.history_frames`` clouds before its pose
+    (:func:`terragp.terrain.build_patch_set`), so odometry drift between visits never meets in
+    one patch. Cutting the map from all clouds at once (:func:`map_patches`) does meet it: where
+    the robot came back with a few decimetres of drift, the ground of the two visits lies
+    side by side at different heights and the patch shows a step that is not there. Here each
+    cell has one *visit cloud*: the cloud with the most points inside the cell
+    (``choose="densest"``, its closest view) or the latest one with any (``"last"``, what a live
+    map would hold); its patches at every heading are cut from that cloud and the
+    ``history_frames - 1`` clouds before it (one visit, one drift). A (cell, heading) whose
+    visit leaves its patch incomplete is cut from all clouds instead (``fallback``), so the
+    map covers what :func:`map_patches` covers. ``cell_stamp_ns`` records the visit cloud's
+    stamp: the odometry pose of that time is where the cell was placed (what
+    :func:`terragp.evaluation.traversability_mapscore` uses to bring the ground truth into the
+    map's frame).
+
+    Parameters
+    ----------
+    clouds : sequence of ndarray of shape (M_k, 3)
+        Gravity-aligned clouds placed in ``odom``, in time order
+        (:func:`terragp.terrain.placed_clouds`).
+    stamp_ns : ndarray of shape (len(clouds),)
+        Their stamps.
+    config, resolution_m, extent, heading_rad, n_headings
+        As :func:`traversability_map`.
+    choose : {"densest", "last"}
+        Each cell's visit cloud.
+    fallback : bool
+        Cut from all clouds what the visit leaves incomplete.
+
+    Returns
+    -------
+    MapPatches
+        With ``cell_stamp_ns``.
+    """
+    if choose not in ("densest", "last"):
+        raise InputError(f"choose={choose!r}; expected 'densest' or 'last'")
+    if len(clouds) == 0:
+        raise InputError("no cloud to map")
+    st = np.asarray(stamp_ns, dtype=np.int64).ravel()
+    if st.size != len(clouds):
+        raise InputError(f"{len(clouds)} clouds but {st.size} stamps")
+    if np.any(np.diff(st) < 0):
+        raise InputError("the clouds must be in time order (stamps non-decreasing)")
+    cl = [np.asarray(c, dtype=float) for c in clouds]
+    cl = [c[np.all(np.isfinite(c), axis=1)] if c.ndim == 2 and c.shape[1] == 3 else c
+          for c in cl]
+    for k, c in enumerate(cl):
+        if c.ndim != 2 or c.shape[1] != 3:
+            raise InputError(f"cloud {k} must be (M, 3), got {c.shape}")
+    cfg, P, xs, ys, pos, headings = _map_grid(np.concatenate(cl, axis=0), config, resolution_m,
+                                              extent, heading_rad, n_headings)
+    nx, ny = xs.size, ys.size
+    last = np.full(nx * ny, -1, dtype=np.int64)
+    most = np.zeros(nx * ny, dtype=np.int64)
+    if nx and ny:
+        ox, oy = xs[0] - 0.5 * resolution_m, ys[0] - 0.5 * resolution_m
+        for k, c in enumerate(cl):  # the visit's cloud of each cell (``choose``)
+            ix = np.floor((c[:, 0] - ox) / resolution_m).astype(np.int64)
+            iy = np.floor((c[:, 1] - oy) / resolution_m).astype(np.int64)
+            ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+            cid, n = np.unique(ix[ok] * ny + iy[ok], return_counts=True)
+            if choose == "last":
+                last[cid] = k
+            else:  # the cloud with the most points in the cell (ties: the latest)
+                better = n >= most[cid]
+                last[cid[better]] = k
+                most[cid[better]] = n[better]
+    H = np.full((headings.size, pos.shape[0], cfg.n_cells ** 2), np.nan)
+    r = cfg.half_m * np.sqrt(2.0)
+    boxes = np.array([[*c[:, :2].min(0), *c[:, :2].max(0)] if c.shape[0] else [np.inf] * 2
+                      + [-np.inf] * 2 for c in cl])
+    for k in np.unique(last[last >= 0]):
+        cells = np.flatnonzero(last == k)
+        lo = pos[cells, :2].min(axis=0) - r
+        hi = pos[cells, :2].max(axis=0) + r
+        a = max(0, int(k) - cfg.history_frames + 1)
+        parts = []
+        for j in range(a, int(k) + 1):
+            b = boxes[j]
+            if b[2] < lo[0] or b[3] < lo[1] or b[0] > hi[0] or b[1] > hi[1]:
+                continue
+            c = cl[j]
+            m = ((c[:, 0] >= lo[0]) & (c[:, 0] <= hi[0]) & (c[:, 1] >= lo[1])
+                 & (c[:, 1] <= hi[1]))
+            parts.append(c[m])
+        local = np.concatenate(parts, axis=0) if parts else np.zeros((0, 3))
+        if local.shape[0]:
+            H[:, cells], _ = extract_patches_at_headings(local, pos[cells], headings, cfg)
+    if fallback:  # a (cell, heading) the visit leaves incomplete: cut from all clouds
+        gap = np.flatnonzero(np.any(~np.all(np.isfinite(H), axis=2), axis=0))
+        for a in range(0, gap.size, _PATCH_BLOCK):
+            g = gap[a:a + _PATCH_BLOCK]
+            Hg, _ = extract_patches_at_headings(P, pos[g], headings, cfg)
+            miss = ~np.all(np.isfinite(H[:, g]), axis=2)
+            sub = H[:, g]
+            sub[miss] = Hg[miss]
+            H[:, g] = sub
+    cell_stamp = np.where(last >= 0, st[np.maximum(last, 0)], 0).astype(np.int64)
+    return MapPatches(xs, ys, headings, H, cfg, int(P.shape[0]), cell_stamp_ns=cell_stamp)
 
 
 def traversability_map(points: np.ndarray | None,
@@ -391,12 +516,15 @@ def map_demonstration(log: DemonstrationLog, model: TraversabilityModel, *,
                       resolution_m: float = 0.5,
                       extent: tuple[float, float, float, float] | None = None,
                       heading_rad: float = 0.0, elevation: bool = False,
-                      n_headings: int = DEFAULT_N_HEADINGS) -> TraversabilityMap:
+                      n_headings: int = DEFAULT_N_HEADINGS,
+                      patches_from: str = "visit") -> TraversabilityMap:
     """The traversability map of the area a demonstration saw, with a trained model.
 
-    All clouds of ``log``, gravity-aligned and placed by the odometry
-    (:func:`terragp.terrain.global_points`), give every cell's patch, cut with the model's own
-    patch settings; the model gives p(untraversable) (one BLAS thread).
+    The clouds of ``log``, gravity-aligned and placed by the odometry
+    (:func:`terragp.terrain.placed_clouds`), give every cell's patch, cut with the model's own
+    patch settings: by default from the clouds of the cell's last visit, as the training patches
+    are (:func:`map_patches_by_visit`), or from all clouds at once (``patches_from="all"``);
+    the model gives p(untraversable) (one BLAS thread).
 
     Parameters
     ----------
@@ -415,6 +543,8 @@ def map_demonstration(log: DemonstrationLog, model: TraversabilityModel, *,
         Headings per cell (the map's ``probability`` is the worst).
     elevation : bool
         Also fill ``TraversabilityMap.elevation`` (median point height per cell).
+    patches_from : {"visit", "all"}
+        Cut each cell's patches from its last visit's clouds, or from all clouds.
 
     Returns
     -------
@@ -428,7 +558,10 @@ def map_demonstration(log: DemonstrationLog, model: TraversabilityModel, *,
     """
     if not resolution_m > 0:
         raise InputError(f"resolution_m={resolution_m} must be > 0")
-    pts = global_points(log)
+    if patches_from not in ("visit", "all"):
+        raise InputError(f"patches_from={patches_from!r}; expected 'visit' or 'all'")
+    clouds, stamps = placed_clouds(log)
+    pts = np.concatenate(clouds, axis=0)
     if extent is None:
         finite = pts[np.all(np.isfinite(pts), axis=1)]
         if finite.shape[0]:
@@ -436,10 +569,13 @@ def map_demonstration(log: DemonstrationLog, model: TraversabilityModel, *,
     with limit_blas_threads(1):
         # a progress bar over the cells on a terminal (one predict_proba call per 4096 cells)
         predict = in_chunks(model.predict_proba, "map cells", MAP_CHUNK_CELLS, "cell")
+        grid = (map_patches_by_visit(clouds, stamps, model.patch_config, float(resolution_m),
+                                     extent, float(heading_rad), n_headings)
+                if patches_from == "visit" else None)
         tmap = traversability_map(pts, predict, model.representation,
                                   model.patch_config, resolution_m=float(resolution_m),
                                   extent=extent, heading_rad=float(heading_rad),
-                                  n_headings=n_headings)
+                                  n_headings=n_headings, patches=grid)
     if not elevation or tmap.x_m.size == 0 or tmap.y_m.size == 0:
         return tmap
     elev = elevation_grid(pts, tmap.x_m, tmap.y_m, float(resolution_m),

@@ -44,6 +44,7 @@ __all__ = [
     "extract_patches",
     "extract_patches_at_headings",
     "global_points",
+    "placed_clouds",
     "half_turn",
 ]
 
@@ -289,18 +290,33 @@ def _frame_points(log: DemonstrationLog) -> tuple[list[np.ndarray], np.ndarray, 
     return pts, np.asarray(stamps, dtype=np.int64), n_empty
 
 
-def global_points(log: DemonstrationLog, max_range_m: float | None = None) -> np.ndarray:
-    """All clouds of a log, gravity-aligned and placed in ``odom`` by the odometry, (M, 3)."""
+def placed_clouds(log: DemonstrationLog, max_range_m: float | None = None
+                  ) -> tuple[list[np.ndarray], np.ndarray]:
+    """Each non-empty cloud of a log, gravity-aligned and placed in ``odom`` by the odometry.
+
+    Returns
+    -------
+    clouds : list of ndarray of shape (M_k, 3)
+        In time order (the clouds' stamps sorted, stable).
+    stamp_ns : ndarray of shape (len(clouds),), int64
+    """
     pts, stamps, _ = _frame_points(log)
     if not pts:
         raise InputError("the log holds no finite points in any cloud (empty or all NaN)")
+    order = np.argsort(stamps, kind="stable")
+    pts, stamps = [pts[i] for i in order], stamps[order]
     T = aligned_transforms(log.odometry, log.imu, stamps) @ np.asarray(log.camera_extrinsic)
     out = []
     for P, Tk in zip(pts, T, strict=True):
         if max_range_m is not None:
             P = P[np.linalg.norm(P, axis=1) <= max_range_m]
         out.append(P @ Tk[:3, :3].T + Tk[:3, 3])
-    return np.concatenate(out, axis=0)
+    return out, stamps
+
+
+def global_points(log: DemonstrationLog, max_range_m: float | None = None) -> np.ndarray:
+    """All clouds of a log, gravity-aligned and placed in ``odom`` by the odometry, (M, 3)."""
+    return np.concatenate(placed_clouds(log, max_range_m)[0], axis=0)
 
 
 class GroundTruth(Protocol):
