@@ -3,7 +3,9 @@
 Cut by role: :mod:`~terragp.gp.kernels`, :mod:`~terragp.gp.means`,
 :mod:`~terragp.gp.likelihoods`, :mod:`~terragp.gp.inference` (exact, Laplace binary and
 multi-class), the Newton-system solvers in :mod:`~terragp.gp.solvers`, the estimators in
-:mod:`~terragp.gp.regression` and :mod:`~terragp.gp.classification`, state I/O in
+:mod:`~terragp.gp.regression` and :mod:`~terragp.gp.classification` (sparse FITC-Laplace
+classification with ``n_inducing=``: :mod:`~terragp.gp.sparse_inference`,
+:mod:`~terragp.gp.sparse_classification`), state I/O in
 :mod:`~terragp.gp.serialize`; dense linear algebra in the base module ``terragp._linalg``.
 """
 

@@ -34,6 +34,10 @@ __all__ = [
 
 #: Most training points a saved GP state may hold (its kernel matrix: 8 N^2 bytes, 3.2 GB).
 MAX_GP_TRAIN = 20_000
+#: Most training points a saved sparse GP state may hold (its N x M factor: 8 N M bytes).
+MAX_SPARSE_TRAIN = 2_000_000
+#: Most inducing inputs of a saved sparse GP state; N x M is at most ``MAX_SPARSE_TRAIN * 500``.
+MAX_INDUCING = 20_000
 #: Largest magnitude of a saved hyperparameter; non-zero ones are at least its inverse.
 MAX_HYPERPARAMETER = 1e12
 _MAX_FEATURES = 100_000
@@ -335,6 +339,9 @@ _CLASSIFIER_PARAMS = {
                                                 "qmc")),
     "n_samples": lambda v, w: _integer(v, w, 1, 10**6),
     "warm_start": lambda v, w: _choice(v, w, (True, False)),
+    # sparse classifier (issue 12)
+    "n_inducing": lambda v, w: None if v is None else _integer(v, w, 1, MAX_INDUCING),
+    "inducing": lambda v, w: _choice(v, w, ("kmeans++", "pivoted_cholesky")),
 }
 _REGRESSOR_PARAMS = {
     "noise_variance": lambda v, w: _number(v, w, nonneg=True, hi=MAX_HYPERPARAMETER),
@@ -369,8 +376,17 @@ def _shape(shapes: ArrayShapes, name: str, want: tuple[int | None, ...],
     return shape
 
 
-def _train_inputs(shapes: ArrayShapes) -> tuple[int, int]:
+def _train_inputs(shapes: ArrayShapes, sparse: bool = False) -> tuple[int, int]:
     n, d = _shape(shapes, "X_train", (None, None))
+    if sparse:  # issue 12: the sparse classifier holds N x M, not N x N
+        z, _ = _shape(shapes, "Z", (None, d))
+        if not 1 <= n <= MAX_SPARSE_TRAIN or not 1 <= z <= min(n, MAX_INDUCING) \
+                or n * z > MAX_SPARSE_TRAIN * 500:
+            raise _state_error("array 'X_train'", f"holds {n} training points and 'Z' {z} "
+                                                  f"inducing inputs; a sparse GP state holds "
+                                                  f"1 <= M <= N <= {MAX_SPARSE_TRAIN}, "
+                                                  f"N M <= {MAX_SPARSE_TRAIN * 500}")
+        return n, d
     if not 1 <= n <= MAX_GP_TRAIN:
         raise _state_error("array 'X_train'", f"holds {n} training points; a GP state holds "
                                               f"1 to {MAX_GP_TRAIN} (the limit; its kernel "
@@ -415,7 +431,8 @@ def check_classifier_state(shapes: ArrayShapes, meta: Any) -> None:
         _integer(meta["n_newton"], "n_newton", 0, 10**7)
     if "converged" in meta:
         _choice(meta["converged"], "converged", (True, False))
-    n, _ = _train_inputs(shapes)
+    sparse = isinstance(meta.get("params"), dict) and meta["params"].get("n_inducing") is not None
+    n, _ = _train_inputs(shapes, sparse=sparse)
     (c,) = _shape(shapes, "classes", (None,), kinds="biuUS")
     if c < 2:
         raise _state_error("array 'classes'", f"holds {c} class(es); at least 2 are needed")
@@ -427,6 +444,8 @@ def check_classifier_state(shapes: ArrayShapes, meta: Any) -> None:
         _shape(shapes, "Y", (n, c))
         a_shape = (n, c)
         names = {"X_train", "a", "f_hat", "classes", "Y"}
+    if sparse:
+        names.add("Z")
     _shape(shapes, "a", a_shape)
     if "f_hat" in shapes:
         _shape(shapes, "f_hat", a_shape)

@@ -18,6 +18,7 @@ from sklearn.utils.validation import check_is_fitted
 from terragp._rng import as_generator
 from terragp.errors import InputError
 from terragp.gp import inference as inf
+from terragp.gp import sparse_classification as _sparse
 from terragp.gp._estimator import (
     STATE_VERSION,
     check_kernel_mean,
@@ -75,7 +76,15 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
     warm_start : bool
         Start Newton from the previous fit's mode when refitting on the same number of points.
     random_state : int, Generator or None
-        Seeds optimiser restarts and Monte Carlo probabilities.
+        Seeds optimiser restarts, Monte Carlo probabilities and the k-means++ inducing inputs.
+    n_inducing : int or None
+        ``None`` (default): the exact Laplace model. An integer ``m >= 1``: the sparse FITC prior
+        under Laplace with ``min(m, N)`` inducing inputs chosen among the training inputs and
+        kept fixed while the hyperparameters are fitted (:mod:`terragp.gp.sparse_inference`;
+        O(N m^2) time, O(N m) memory; ``m >= N`` gives the exact model).
+    inducing : "kmeans++" or "pivoted_cholesky"
+        How the inducing inputs are chosen (:func:`terragp.gp.inducing.select_inducing`; the
+        pivoted Cholesky uses the initial kernel).
     """
 
     posterior_: inf.LaplacePosterior | inf.MulticlassPosterior
@@ -84,7 +93,7 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
                  likelihood="logistic", optimizer="fmin_l_bfgs_b", n_restarts_optimizer: int = 0,
                  max_iter_newton: int = 100, newton_tol: float = 1e-10, solver: str = "auto",
                  proba_method: str = "auto", n_samples: int = 2000, warm_start: bool = False,
-                 random_state=None):
+                 random_state=None, n_inducing: int | None = None, inducing: str = "kmeans++"):
         self.kernel = kernel
         self.mean = mean
         self.likelihood = likelihood
@@ -97,11 +106,18 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         self.n_samples = n_samples
         self.warm_start = warm_start
         self.random_state = random_state
+        # -- sparse (issue 12): n_inducing / inducing ----------------------------------------
+        self.n_inducing = n_inducing
+        self.inducing = inducing
 
     # -- internals ---------------------------------------------------------------------------
     @property
     def _multiclass(self) -> bool:
         return len(self.classes_) > 2
+
+    @property
+    def _sparse(self) -> bool:
+        return getattr(self, "inducing_inputs_", None) is not None
 
     def _split(self, theta, kernel, mean):
         nk = kernel.n_dims
@@ -153,6 +169,12 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
             self.likelihood_ = get_likelihood(self.likelihood)
         kernel, mean = check_kernel_mean(self.kernel, self.mean)
         rng = as_generator(self.random_state)
+        if self.n_inducing is not None:  # -- sparse (issue 12) --------------------------------
+            _sparse.check_sparse_params(self.n_inducing, self.inducing)
+            _sparse.fit_sparse(self, X, kernel, mean, rng)
+            self.proba_seed_ = self._proba_seed(rng)
+            return self
+        self.inducing_inputs_ = None
         state: dict = {}
         a_shape = (X.shape[0], len(self.classes_)) if self._multiclass else (X.shape[0],)
         if (self.warm_start and hasattr(self, "posterior_")
@@ -206,6 +228,8 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         (M, C, C) covariances)."""
         X = self._check_fitted(X)
         m = X.shape[0]
+        if self._sparse:  # -- sparse (issue 12) ------------------------------------------------
+            return _sparse.latent_sparse(self, X)
         if self._multiclass:
             C = len(self.classes_)
             mean, cov = np.empty((m, C)), np.empty((m, C, C))
@@ -263,9 +287,31 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
             return self.log_marginal_likelihood_value_
         if theta is None:
             theta = np.concatenate([self.kernel_.theta, self.mean_.theta])
+        if self._sparse:  # -- sparse (issue 12) ------------------------------------------------
+            lml, g = _sparse.sparse_lml_of(self, np.asarray(theta, float), eval_gradient)
+            return (lml, g) if eval_gradient else lml
         lml, g = self._lml(np.asarray(theta, float), self.kernel_, self.mean_, self.X_train_,
                            eval_gradient, {"a": self.posterior_.a})
         return (lml, g) if eval_gradient else lml
+
+    # -- incremental update of a sparse model (issue 12) --------------------------------------
+    def _update_sparse(self, X, y) -> GPClassifier:
+        """Add labelled points to a fitted sparse model (see :meth:`update`)."""
+        check_is_fitted(self, "posterior_", msg="This GPClassifier is not fitted yet: call "
+                        "fit(X, y) before update(X, y)")
+        _sparse.update_sparse(self, X, y)
+        return self
+
+    def update(self, X, y) -> GPClassifier:
+        """Add labelled points ``X`` (K, D), ``y`` (K,) to the fitted model without a refit.
+
+        Hyperparameters (and a sparse model's inducing inputs) stay as fitted; Newton restarts
+        from the previous mode with the new points at their predictive mean. The result equals
+        a fit on the union with these hyperparameters (``optimizer=None``), to Newton tolerance.
+        """
+        if self.n_inducing is not None:
+            return self._update_sparse(X, y)
+        raise NotImplementedError("update() of the exact model is in the exact helper's branch")
 
     def to_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """The fitted classifier as plain arrays and JSON-able metadata (no pickle).
@@ -275,6 +321,8 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         """
         if not hasattr(self, "posterior_"):
             raise ValueError("the GPClassifier is not fitted: nothing to save")
+        if self._sparse:  # -- sparse (issue 12) ------------------------------------------------
+            return _sparse.sparse_to_state(self)
         post = self.posterior_
         arrays = {"X_train": self.X_train_, "a": np.asarray(post.a),
                   "f_hat": np.asarray(post.f_hat), "classes": np.asarray(self.classes_)}
@@ -304,6 +352,8 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         check_classifier_state(shapes_of(arrays), meta)
         _check_state_values(arrays)
         est = cls(**params_from_json(meta))
+        if est.n_inducing is not None:  # -- sparse (issue 12) ----------------------------------
+            return _sparse.sparse_from_state(est, arrays, meta)
         est.kernel_ = Kernel.from_spec(meta["kernel"])
         est.mean_ = Mean.from_spec(meta["mean"])
         est.kernel, est.mean = est.kernel_, est.mean_
@@ -348,7 +398,7 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
 
 def _check_state_values(arrays: dict[str, np.ndarray]) -> None:
     """The values a saved classifier state must hold (shapes are checked before)."""
-    for name in ("X_train", "a", "f_hat"):
+    for name in ("X_train", "a", "f_hat", "Z"):
         if name in arrays and not np.all(np.isfinite(arrays[name])):
             raise InputError(f"GP state arrays: {name!r} holds NaN or infinite values")
     if "y_pm" in arrays and not np.all(np.isin(arrays["y_pm"], (-1.0, 1.0))):
