@@ -220,3 +220,32 @@ def test_update_refuses_a_new_class_and_an_unfitted_model():
         est.update(X[:3], [0, 1, 7])
     with pytest.raises(Exception, match="not fitted"):
         _clf(n_inducing=5).update(X, y)
+
+
+@pytest.mark.parametrize("multiclass", [False, True])
+def test_sparse_fit_never_evaluates_an_n_by_n_kernel(monkeypatch, multiclass):
+    from terragp.gp.kernels import Kernel
+
+    X, y, Xs = _multiclass(n=300) if multiclass else _binary(n=300)
+    n = len(X)
+    seen = []
+    call, grad = Kernel.__call__, Kernel.gradient
+
+    def spy_call(self, A, B=None, **kw):
+        out = call(self, A, B, **kw)
+        seen.append(np.shape(out)[:2])
+        return out
+
+    def spy_grad(self, A):
+        for dK in grad(self, A):
+            seen.append(dK.shape)
+            yield dK
+
+    monkeypatch.setattr(Kernel, "__call__", spy_call)
+    monkeypatch.setattr(Kernel, "gradient", spy_grad)
+    est = GPClassifier(kernel=berczi_kernel(2.0, 3.0), mean=LogMean(0.5, 0.3), n_inducing=10,
+                       optimizer=bounded_lbfgs(2), proba_method="qmc" if multiclass else "auto",
+                       random_state=0).fit(X, y)
+    est.update(Xs, est.predict(Xs))
+    est.predict_proba(Xs)
+    assert seen and all(min(s) < n // 2 for s in seen)  # K_nu, K_uu and 74 x 74 blocks only

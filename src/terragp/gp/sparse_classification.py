@@ -212,7 +212,7 @@ def make_prior(kernel: Kernel, X: np.ndarray, Z: np.ndarray) -> FITCPrior:
         Kun = kernel(Z, X)  # [M, N]
         Kuu = kernel(Z)
         kdiag = kernel.diag(X)
-    return fitc_prior(Kuu, Kun, kdiag)
+    return fitc_prior(Kuu, Kun, kdiag, overwrite_Kun=True)
 
 
 def sparse_posterior(prior: FITCPrior, y: np.ndarray, m: np.ndarray,

@@ -42,7 +42,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.blas import dsyrk
+from scipy.linalg.blas import dsyrk, dtrsm
 from scipy.special import logsumexp, softmax
 
 from terragp._linalg import cho_solve, cholesky, solve_lower
@@ -102,18 +102,29 @@ class FITCPrior:
                          kdiag=np.concatenate([self.kdiag, kdiag_new]), jitter=self.jitter)
 
 
-def fitc_prior(Kuu: np.ndarray, Kun: np.ndarray, kdiag: np.ndarray) -> FITCPrior:
+def _solve_lower_inplace(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``L^-1 B`` for a C-ordered ``B`` (M, N), written over ``B`` (BLAS ``dtrsm`` on the
+    F-ordered transpose: ``B^T L^-T``), so that no second M x N array is made."""
+    if not (B.flags.c_contiguous and B.flags.writeable and B.dtype == np.float64):
+        return solve_lower(L, B)
+    out = dtrsm(1.0, L, B.T, side=1, lower=1, trans_a=1, overwrite_b=1)
+    return out.T
+
+
+def fitc_prior(Kuu: np.ndarray, Kun: np.ndarray, kdiag: np.ndarray,
+               overwrite_Kun: bool = False) -> FITCPrior:
     """Factorise the FITC prior from ``K_uu`` (M, M), ``K_un`` (M, N) and ``diag(K)`` (N,).
 
     ``K_uu`` gets the fixed jitter :data:`FITC_JITTER` times its mean diagonal (and more, with
-    a :class:`~terragp.errors.JitterWarning`, if that is not enough).
+    a :class:`~terragp.errors.JitterWarning`, if that is not enough). ``overwrite_Kun``: ``V``
+    is computed in the memory of ``K_un``.
     """
     m = Kuu.shape[0]
     jit = FITC_JITTER * (float(np.mean(np.diagonal(Kuu))) or 1.0)
     Kj = np.array(Kuu, dtype=float)
     Kj[np.diag_indices(m)] += jit
     Luu, extra = cholesky(Kj, overwrite=True, what="K_uu (inducing inputs)")
-    V = solve_lower(Luu, Kun)  # [M, N]
+    V = _solve_lower_inplace(Luu, Kun) if overwrite_Kun else solve_lower(Luu, Kun)  # [M, N]
     # Lambda = diag(K - Q) (QCR eq. 16), >= 0 up to rounding
     lam = np.maximum(kdiag - np.einsum("ij,ij->j", V, V), 0.0)
     return FITCPrior(Luu=Luu, V=V, lam=lam, kdiag=np.asarray(kdiag, float), jitter=jit + extra)
@@ -121,8 +132,13 @@ def fitc_prior(Kuu: np.ndarray, Kun: np.ndarray, kdiag: np.ndarray) -> FITCPrior
 
 def _syrk_A(V: np.ndarray, r: np.ndarray) -> np.ndarray:
     """``A = I + V diag(r) V^T`` [M, M] with one symmetric rank-N update (r >= 0)."""
-    Vs = V * np.sqrt(r)[None, :]
-    A = dsyrk(1.0, Vs, lower=1)  # lower triangle of Vs Vs^T
+    sr = np.sqrt(r)
+    m, n = V.shape
+    A = np.zeros((m, m), order="F")
+    step = max(1024, (1 << 22) // max(m, 1))  # column blocks: O(M * step) temporaries
+    for i in range(0, n, step):
+        Vs = V[:, i:i + step] * sr[None, i:i + step]
+        A = dsyrk(1.0, Vs, beta=1.0, c=A, lower=1, overwrite_c=1)  # lower of Vs Vs^T
     A = np.tril(A) + np.tril(A, -1).T
     A[np.diag_indices(A.shape[0])] += 1.0
     return A
