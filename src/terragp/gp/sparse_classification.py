@@ -410,6 +410,20 @@ def update_sparse(est: Any, X: Any, y: Any) -> None:
     prior = est.fitc_prior_.extend(Kun_new, kdiag_new)
     X_all = np.vstack([est.X_train_, X])
     _check_prior_finite(prior, X_all)
+    if precond is not None:
+        # A at the warm start is the old A plus the new points' rank-K term (the old points
+        # sit at the old mode): the first Newton step's preconditioner is exact
+        from terragp._linalg import cholesky
+        from terragp.gp.inference import positive_W
+
+        k = y_new.shape[0]
+        V_new, lam_new = prior.V[:, -k:], prior.lam[-k:]
+        f0 = est.mean_(X) + V_new.T @ (prior.V[:, :-k] @ old.a)  # f = Kt a + m, a_new = 0
+        _, _, d2, d3 = est.likelihood_.derivatives(y_new, f0)
+        W0, _ = positive_W(d2, d3)
+        r0 = W0 / (1.0 + W0 * lam_new)
+        A0 = precond @ precond.T + (V_new * r0[None, :]) @ V_new.T
+        precond = cholesky(A0, overwrite=True, what="I + V R V^T (update)")[0]
     est.y_train_ = (np.vstack if est._multiclass else np.concatenate)([est.y_train_, y_new])
     post = sparse_posterior(prior, est.y_train_, est.mean_(X_all), est.likelihood_, a0=a0,
                             tol=est.newton_tol, max_iter=est.max_iter_newton,

@@ -210,8 +210,10 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
     precond_LA : ndarray (M, M), optional
         The factor ``L_A`` of a nearby posterior (an incremental update's previous fit): the
         Newton steps then solve ``A x = v`` by conjugate gradients preconditioned with it, O(N M)
-        per iteration, instead of forming and factorising ``A`` (O(N M^2)); the mode is the
-        same fixed point, and the posterior is factorised once at it.
+        per iteration, instead of forming and factorising ``A`` (O(N M^2)). Without it the
+        same happens once a step has moved the latent by less than 0.1 (the last factor is the
+        preconditioner). The mode is the same fixed point either way, and the posterior is
+        factorised once at it.
     """
     n = prior.n
     a = np.zeros(n) if a0 is None else np.array(a0, dtype=float)
@@ -224,16 +226,20 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
     psi = psi_of(a, Ka)
     converged = False
     it = 0
+    LA_pre, df = precond_LA, (0.0 if precond_LA is not None else np.inf)
     while it < max_iter:
         it += 1
         _, d1, d2, d3 = likelihood.derivatives(y, f)
         W, _ = positive_W(d2, d3)  # RW Alg. 3.1, line 4
         b = W * (f - m) + d1  # line 6
-        if precond_LA is None:
+        if LA_pre is None or (df > _CG_AFTER_DF and precond_LA is None):
             wood = _woodbury(prior, W)  # line 5 (B through A)
             a_new = b - wood.R(prior.V, prior.matvec(b))  # line 7: a = b - R Kt b
-        else:
-            a_new = b - _R_cg(prior, W, precond_LA, prior.matvec(b))
+            LA_pre = wood.LA
+        else:  # near the mode W hardly changes: the last factor preconditions CG on A
+            Rx, LA_new = _R_cg(prior, W, LA_pre, prior.matvec(b))
+            a_new = b - Rx
+            LA_pre = LA_pre if LA_new is None else LA_new
         da = a_new - a
         Kda = prior.matvec(da)
         step = 1.0
@@ -260,8 +266,16 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
                                          converged=converged)
 
 
-def _R_cg(prior: FITCPrior, W: np.ndarray, LA0: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``R x = r x - r V^T A^-1 V r x`` with ``A^-1`` by CG preconditioned by ``L_A0``."""
+#: Newton steps whose previous step moved the latent by less than this solve with CG.
+_CG_AFTER_DF = 0.1
+#: CG iterations before a step factorises ``A`` after all (about the cost of one ``dsyrk``).
+_CG_MAX_ITER = 30
+
+
+def _R_cg(prior: FITCPrior, W: np.ndarray, LA0: np.ndarray, x: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray | None]:
+    """``R x = r x - r V^T A^-1 V r x`` with ``A^-1`` by CG preconditioned by ``L_A0``
+    (and the new factor of ``A`` where CG did not converge and ``A`` was factorised)."""
     V = prior.V
     r = W / (1.0 + W * prior.lam)
     rx = r * x
@@ -271,10 +285,13 @@ def _R_cg(prior: FITCPrior, W: np.ndarray, LA0: np.ndarray, x: np.ndarray) -> np
         return v + V @ (r * (V.T @ v))
 
     t0 = cho_solve(LA0, rhs)
-    t, _, ok = conjugate_gradients(A_mv, rhs, t0, 1e-12, 200, precond=lambda v: cho_solve(LA0, v))
+    t, _, ok = conjugate_gradients(A_mv, rhs, t0, 1e-12, _CG_MAX_ITER,
+                                   precond=lambda v: cho_solve(LA0, v))
+    LA = None
     if not ok:  # far from the preconditioner: factorise this once
-        t = cho_solve(cholesky(_syrk_A(V, r), overwrite=True, what="I + V R V^T")[0], rhs)
-    return rx - r * (V.T @ t)
+        LA = cholesky(_syrk_A(V, r), overwrite=True, what="I + V R V^T")[0]
+        t = cho_solve(LA, rhs)
+    return rx - r * (V.T @ t), LA
 
 
 def sparse_laplace_binary_at_mode(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
