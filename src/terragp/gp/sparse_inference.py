@@ -347,6 +347,7 @@ class SparseMulticlassPosterior:
     converged: bool
     alpha_u: np.ndarray | None = None  # [M, C], V a
     T: np.ndarray | None = None  # [C, C, M, M], V E_c (sum E)^-1 E_c' V^T
+    _Hs: np.ndarray | None = None  # [N, C M], the H_c side by side (cached)
 
     def E(self, c: int, x: np.ndarray) -> np.ndarray:
         """``E_c x`` for x (N,) or (N, K)."""
@@ -355,7 +356,9 @@ class SparseMulticlassPosterior:
 
     def sumE_solve(self, x: np.ndarray) -> np.ndarray:
         """``(sum_c E_c)^-1 x`` (Woodbury), x (N,) or (N, K)."""
-        Hs = np.hstack(self.H)  # [N, C M]
+        if self._Hs is None:
+            self._Hs = np.hstack(self.H)  # [N, C M]
+        Hs = self._Hs
         xr = x / self.rho if x.ndim == 1 else x / self.rho[:, None]
         t = cho_solve(self.LS, Hs.T @ xr)
         return xr + (Hs @ t) / (self.rho if x.ndim == 1 else self.rho[:, None])
