@@ -249,3 +249,14 @@ def test_sparse_fit_never_evaluates_an_n_by_n_kernel(monkeypatch, multiclass):
     est.update(Xs, est.predict(Xs))
     est.predict_proba(Xs)
     assert seen and all(min(s) < n // 2 for s in seen)  # K_nu, K_uu and 74 x 74 blocks only
+
+
+def test_lml_gradient_with_ard_and_white_kernels_matches_finite_differences():
+    from terragp.gp import ConstantKernel, SquaredExponential, WhiteKernel
+
+    X, y, _ = _binary(n=40)
+    kern = ConstantKernel(2.0) * SquaredExponential(np.array([1.0, 2.0, 0.7])) + WhiteKernel(0.3)
+    est = GPClassifier(kernel=kern, optimizer=None, n_inducing=7, newton_tol=1e-14,
+                       max_iter_newton=300, random_state=0).fit(X, y)
+    assert est.kernel_.n_dims == 5
+    _fd_check(est)

@@ -116,7 +116,7 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         return len(self.classes_) > 2
 
     @property
-    def _sparse(self) -> bool:
+    def _is_sparse(self) -> bool:
         return getattr(self, "inducing_inputs_", None) is not None
 
     def _split(self, theta, kernel, mean):
@@ -169,7 +169,7 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
             self.likelihood_ = get_likelihood(self.likelihood)
         kernel, mean = check_kernel_mean(self.kernel, self.mean)
         rng = as_generator(self.random_state)
-        if self.n_inducing is not None:  # -- sparse (issue 12) --------------------------------
+        if self.n_inducing is not None:  # -- sparse (issue 12)
             _sparse.check_sparse_params(self.n_inducing, self.inducing)
             _sparse.fit_sparse(self, X, kernel, mean, rng)
             self.proba_seed_ = self._proba_seed(rng)
@@ -228,7 +228,7 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         (M, C, C) covariances)."""
         X = self._check_fitted(X)
         m = X.shape[0]
-        if self._sparse:  # -- sparse (issue 12) ------------------------------------------------
+        if self._is_sparse:  # -- sparse (issue 12)
             return _sparse.latent_sparse(self, X)
         if self._multiclass:
             C = len(self.classes_)
@@ -287,7 +287,7 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
             return self.log_marginal_likelihood_value_
         if theta is None:
             theta = np.concatenate([self.kernel_.theta, self.mean_.theta])
-        if self._sparse:  # -- sparse (issue 12) ------------------------------------------------
+        if self._is_sparse:  # -- sparse (issue 12)
             lml, g = _sparse.sparse_lml_of(self, np.asarray(theta, float), eval_gradient)
             return (lml, g) if eval_gradient else lml
         lml, g = self._lml(np.asarray(theta, float), self.kernel_, self.mean_, self.X_train_,
@@ -311,7 +311,8 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         """
         if self.n_inducing is not None:
             return self._update_sparse(X, y)
-        raise NotImplementedError("update() of the exact model is in the exact helper's branch")
+        raise NotImplementedError("update() is implemented for sparse models (n_inducing=m); "
+                                  "refit an exact model on the union instead")
 
     def to_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """The fitted classifier as plain arrays and JSON-able metadata (no pickle).
@@ -321,7 +322,7 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         """
         if not hasattr(self, "posterior_"):
             raise ValueError("the GPClassifier is not fitted: nothing to save")
-        if self._sparse:  # -- sparse (issue 12) ------------------------------------------------
+        if self._is_sparse:  # -- sparse (issue 12)
             return _sparse.sparse_to_state(self)
         post = self.posterior_
         arrays = {"X_train": self.X_train_, "a": np.asarray(post.a),
@@ -352,7 +353,7 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         check_classifier_state(shapes_of(arrays), meta)
         _check_state_values(arrays)
         est = cls(**params_from_json(meta))
-        if est.n_inducing is not None:  # -- sparse (issue 12) ----------------------------------
+        if est.n_inducing is not None:  # -- sparse (issue 12)
             return _sparse.sparse_from_state(est, arrays, meta)
         est.kernel_ = Kernel.from_spec(meta["kernel"])
         est.mean_ = Mean.from_spec(meta["mean"])
