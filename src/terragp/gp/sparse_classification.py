@@ -48,7 +48,10 @@ __all__ = [
     "sparse_binary_adjoints",
     "sparse_multiclass_adjoints",
     "contract_kernel_gradient",
+    "make_prior",
+    "sparse_posterior",
     "sparse_lml",
+    "predict_latent",
 ]
 
 
