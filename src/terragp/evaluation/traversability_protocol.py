@@ -87,6 +87,9 @@ class ExperimentConfig(SelectionConfig):
     map_max_train : int or None
         Stratified subsample of the whole patch set for each map model's fit (None: all of
         them; ``max_train`` is the folds').
+    map_n_inducing : int or None
+        A GPC map model trained on more patches than this is the sparse FITC-Laplace GPC of the
+        same prior with this many inducing inputs (``params["n_inducing"]``; None: exact).
     blas_threads : int or None
         BLAS threads during the fits (None: the library default).
     """
@@ -99,6 +102,7 @@ class ExperimentConfig(SelectionConfig):
     map_resolution_m: float = 0.5
     map_patches: str = "visit"
     map_max_train: int | None = None
+    map_n_inducing: int | None = 1000
     blas_threads: int | None = 1
 
     def __post_init__(self) -> None:

@@ -319,6 +319,9 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
     pts = None
     for m in methods:
         params = median_hyperparameters(agg[m]["params_per_fold"])
+        n_fit = len(ps) if config.map_max_train is None else min(len(ps), config.map_max_train)
+        if m.startswith("gpc") and config.map_n_inducing and n_fit > config.map_n_inducing:
+            params = dict(params, n_inducing=int(config.map_n_inducing))
         rep = REPRESENTATION[m]
         t0 = time.perf_counter()
         fit = fit_traversability(ps.features(rep), ps.y, m, params=params,

@@ -26,6 +26,7 @@ belong to the scale issue).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -48,6 +49,7 @@ __all__ = [
     "DEFAULT_LENGTH_SCALE_M",
     "QUESTION_FIELDS",
     "add_answers",
+    "can_update",
     "candidates_from_map",
     "propose_questions",
     "question_features",
@@ -205,13 +207,17 @@ def question_features(points: np.ndarray | None, questions: list[dict], represen
 
 def add_answers(classifier: TraversabilityClassifier, X_train: np.ndarray, y_train: np.ndarray,
                 points: np.ndarray | None, questions: list[dict], labels: np.ndarray,
-                config: PatchConfig | None = None, patches: MapPatches | None = None
+                config: PatchConfig | None = None, patches: MapPatches | None = None,
+                incremental: bool = True
                 ) -> tuple[TraversabilityClassifier, np.ndarray, np.ndarray]:
-    """Add answered questions to a training set and refit the classifier on the union.
+    """Add answered questions to a training set and update or refit the classifier.
 
-    The refit keeps the classifier's method, hyperparameters (``classifier.params``, the log
-    mean of a robust GPC included) and ``random_state``; it is a full refit on the union (an
-    incremental update is the scale issue's).
+    A GPC that can update (:func:`can_update`: a sparse one, or an exact one whose estimator
+    supports it) takes the answers by an incremental update of its posterior, on a copy; any
+    other classifier is refitted on the union with the same method, hyperparameters
+    (``classifier.params``, the log mean of a robust GPC included) and ``random_state``. Both
+    keep the hyperparameters; the update also keeps the input scaling, the refit recomputes it
+    on the union.
 
     Parameters
     ----------
@@ -228,6 +234,8 @@ def add_answers(classifier: TraversabilityClassifier, X_train: np.ndarray, y_tra
     config : PatchConfig, optional
     patches : MapPatches, optional
         The map's patches the questions were asked on (:func:`question_features`).
+    incremental : bool
+        Update a GPC that can (default) instead of refitting it.
 
     Returns
     -------
@@ -244,6 +252,18 @@ def add_answers(classifier: TraversabilityClassifier, X_train: np.ndarray, y_tra
     Xq, ok = question_features(points, questions, classifier.representation, config, patches)
     X = np.vstack([np.asarray(X_train, dtype=float), Xq])
     y = np.concatenate([np.asarray(y_train).astype(np.int64), lab[ok]])
+    if incremental and can_update(classifier):
+        return copy.deepcopy(classifier).update(Xq, lab[ok]), X, y
     new = replace(classifier, params=dict(classifier.params), scaler_=None, estimator_=None,
                   fitted_params_={})
     return new.fit(X, y), X, y
+
+
+def can_update(classifier: TraversabilityClassifier) -> bool:
+    """Whether a trained classifier takes new labels by an incremental update of its GP
+    posterior (:meth:`TraversabilityClassifier.update`) rather than a refit."""
+    est = classifier.estimator_
+    if not classifier.method.startswith("gpc") or est is None or not hasattr(est, "update"):
+        return False
+    probe = getattr(est, "supports_update", None)  # an exact GPC that can update says so
+    return bool(probe() if callable(probe) else getattr(est, "n_inducing", None) is not None)

@@ -145,7 +145,9 @@ def make_estimator(method: str, params: dict, random_state: int = 0,
     """An unfitted estimator of ``method`` with hyperparameters ``params``.
 
     GPC ``params``: ``theta1..theta4`` (natural units, on origin-scaled inputs); with ``lml=True``
-    they are the optimiser's start and ``bounds`` (dict of (low, high)) its box. SVM: ``C``,
+    they are the optimiser's start and ``bounds`` (dict of (low, high)) its box; ``n_inducing``
+    (optional) makes it the sparse FITC-Laplace GPC of the same prior with that many inducing
+    inputs (k-means++ of the training inputs, :class:`terragp.gp.GPClassifier`). SVM: ``C``,
     ``gamma`` (on standardised inputs). Heuristic: ``slope_max_deg``, ``roughness_max_m``,
     ``step_max_m``.
     """
@@ -165,8 +167,10 @@ def make_estimator(method: str, params: dict, random_state: int = 0,
         lik = "logistic"
         if method.endswith("_robust"):
             lik = f"robust_logistic:{float(params.get('epsilon', DEFAULT_ROBUST_EPSILON)):.17g}"
+        n_ind = params.get("n_inducing")
         return GPClassifier(kernel=kern, mean=mean, likelihood=lik, optimizer=opt,
-                            random_state=random_state)
+                            random_state=random_state,
+                            n_inducing=None if n_ind is None else int(n_ind))
     if method.startswith("svm"):
         from sklearn.calibration import CalibratedClassifierCV
         from sklearn.pipeline import make_pipeline
@@ -278,6 +282,31 @@ class TraversabilityClassifier:
         self.estimator_.fit(self._prep(X), y)
         self.fitted_params_ = (gpc_hyperparameters(self.estimator_) if self.method.startswith("gpc")
                                else dict(self.params))
+        return self
+
+    def update(self, X: np.ndarray, y: np.ndarray) -> TraversabilityClassifier:
+        """Add labelled patches to a trained classifier.
+
+        A GPC updates its posterior in place (:meth:`terragp.gp.GPClassifier.update`: the
+        hyperparameters, log mean, input scaling and inducing inputs unchanged, Newton started
+        from the previous mode); an SVM or the heuristic has no incremental form and is refitted
+        on the union of its training data and ``X``, which only a GPC remembers, so those raise.
+
+        Returns
+        -------
+        self
+        """
+        if self.estimator_ is None:
+            raise InputError(f"the {self.method} classifier is not trained; call fit first")
+        if not self.method.startswith("gpc"):
+            raise InputError(f"{self.method} has no incremental update; refit it on the union "
+                             "of its training patches and the new ones")
+        X = np.asarray(X, dtype=float)
+        y = np.asarray(y).astype(np.int64).ravel()
+        if X.shape[0] != y.size:
+            raise InputError(f"{X.shape[0]} patches but {y.size} labels")
+        if y.size:
+            self.estimator_.update(self._prep(X), y)  # type: ignore[attr-defined]
         return self
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
