@@ -17,20 +17,18 @@ clouds usually in an optical frame (z forward, x right, y down). The camera extr
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from terragp.errors import InputError
+from terragp._config_coerce import ConfigError, from_dict
 
 __all__ = [
     "TopicsConfig",
+    "FramesConfig",
     "JoyConfig",
     "CameraConfig",
     "TimingConfig",
@@ -50,13 +48,6 @@ __all__ = [
     "MAX_CONFIG_BYTES",
     "MAX_CONFIG_DEPTH",
 ]
-
-
-class ConfigError(InputError):
-    """A configuration file or dict has an unknown key, a value of the wrong type or range.
-
-    An :class:`~terragp.errors.InputError` (and so a ``ValueError``): a setting is input.
-    """
 
 
 def _mast_camera_rotation_xyzw(pitch_down_rad: float) -> tuple[float, float, float, float]:
@@ -85,15 +76,29 @@ _DEFAULT_CAMERA_PITCH_DOWN_RAD = math.radians(24.0)
 
 @dataclass(frozen=True)
 class TopicsConfig:
-    """Topic names. ``imu`` or ``ground_truth`` may be ``None`` (null in YAML) when absent."""
+    """Topic names; any may be ``None`` (null in YAML): the bag has no such topic, and each
+    command says what it cannot do without it. With ``odometry: null`` the poses come from the
+    tf tree (``tf`` and ``tf_static``, frames in :class:`FramesConfig`); with ``joy: null``
+    training takes its untraversable examples from weak labels (the GESTALT heuristic)."""
 
-    clouds: str = "/camera/points"
-    odometry: str = "/odom"
+    clouds: str | None = "/camera/points"
+    odometry: str | None = "/odom"
     imu: str | None = "/imu/data"
-    joy: str = "/joy"
-    cmd: str = "/cmd_vel"
+    joy: str | None = "/joy"
+    cmd: str | None = "/cmd_vel"
     ground_truth: str | None = "/ground_truth/odom"
-    tf_static: str = "/tf_static"
+    tf: str | None = "/tf"
+    tf_static: str | None = "/tf_static"
+
+
+@dataclass(frozen=True)
+class FramesConfig:
+    """Frames of the tf tree (REP 105): poses are ``T_odom_base`` (``odom`` -> ``base``), read
+    from ``nav_msgs/Odometry`` or, with ``topics.odometry: null``, chained through the tf tree
+    (intermediate frames allowed) and interpolated at the cloud stamps."""
+
+    odom: str = "odom"
+    base: str = "base_link"
 
 
 @dataclass(frozen=True)
@@ -113,10 +118,12 @@ class CameraConfig:
 
     Give ``translation_m`` and ``rotation_xyzw`` (ROS quaternion order), or a full 4x4
     ``matrix`` (row-major nested lists), which then takes precedence. ``source`` chooses where
-    the extrinsic comes from: ``"auto"`` (the bag's ``topics.tf_static`` chain from
-    ``base_frame`` to the clouds' frame if there is one, else these values), ``"config"``
-    (always these values) or ``"tf_static"`` (the bag's transform; an error if absent).
-    A cloud already in ``base_frame`` gets the identity in every case.
+    the extrinsic comes from: ``"auto"`` (the bag's tf tree, ``topics.tf_static`` and
+    ``topics.tf``, when it chains ``base_frame`` to the clouds' header frame, else these
+    values), ``"config"`` (always these values), ``"tf_static"`` (the static transforms only;
+    an error if they hold no chain) or ``"tf_tree"`` (static or dynamic transforms; an error
+    if no chain). ``base_frame: null`` (default) means ``frames.base``. A cloud already in the
+    base frame gets the identity in every case.
     """
 
     translation_m: tuple[float, float, float] = _DEFAULT_CAMERA_TRANSLATION_M
@@ -124,8 +131,8 @@ class CameraConfig:
         default_factory=lambda: _mast_camera_rotation_xyzw(_DEFAULT_CAMERA_PITCH_DOWN_RAD)
     )
     matrix: tuple[tuple[float, ...], ...] | None = None
-    source: Literal["auto", "config", "tf_static"] = "auto"
-    base_frame: str = "base_link"
+    source: Literal["auto", "config", "tf_static", "tf_tree"] = "auto"
+    base_frame: str | None = None
 
     def __post_init__(self) -> None:
         _validate_camera(self)
@@ -327,6 +334,7 @@ class Config:
     """Everything that turns a bag into terragp logs, grids and labels."""
 
     topics: TopicsConfig = field(default_factory=TopicsConfig)
+    frames: FramesConfig = field(default_factory=FramesConfig)
     joy: JoyConfig = field(default_factory=JoyConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
@@ -336,6 +344,11 @@ class Config:
 
     def __post_init__(self) -> None:
         _validate(self)
+
+    @property
+    def base_frame(self) -> str:
+        """The robot's base frame: ``camera.base_frame`` if given, else ``frames.base``."""
+        return self.camera.base_frame or self.frames.base
 
 
 def default_camera_extrinsic() -> np.ndarray:
@@ -352,9 +365,15 @@ def _validate(cfg: Config) -> None:
            "timing.odometry_tolerance_s")
     _check("motion.track_width_m", cfg.motion.track_width_m, "motion.track_width_m")
     _validate_camera(cfg.camera)
-    for name in ("clouds", "odometry", "joy", "cmd", "tf_static"):
-        if not getattr(cfg.topics, name):
-            raise ConfigError(f"topics.{name} must be a topic name such as '/{name}', got empty")
+    for name in ("clouds", "odometry", "imu", "joy", "cmd", "ground_truth", "tf", "tf_static"):
+        if getattr(cfg.topics, name) == "":
+            raise ConfigError(f"topics.{name} must be a topic name such as '/{name}' or null "
+                              "(absent), got empty")
+    for name in ("odom", "base"):
+        if not getattr(cfg.frames, name):
+            raise ConfigError(f"frames.{name} must be a frame id such as 'odom', got empty")
+    if cfg.camera.base_frame == "":
+        raise ConfigError("camera.base_frame must be a frame id or null (frames.base), got empty")
 
 
 def _validate_camera(cam: CameraConfig) -> None:
@@ -382,92 +401,6 @@ def _validate_camera(cam: CameraConfig) -> None:
 
 # --------------------------------------------------------------------------- dict <-> dataclass
 
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
-
-
-def _coerce(value: Any, tp: Any, key: str) -> Any:
-    """Check ``value`` against the annotation ``tp`` and convert it (lists -> tuples)."""
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce(value, arg, key)
-            except ConfigError as err:
-                errors.append(str(err))
-        raise ConfigError(errors[-1] if errors else f"{key}: unexpected value {value!r}")
-    if origin is Literal:
-        if value not in args:
-            raise ConfigError(f"{key} must be one of {', '.join(map(repr, args))}, got {value!r}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key} must be a list, got {type(value).__name__} {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ConfigError(f"{key} must be a list of {len(args)} values, got {len(value)}")
-        return tuple(_coerce(v, a, f"{key}[{i}]")
-                     for i, (v, a) in enumerate(zip(value, args, strict=True)))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key} must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key} must be an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key} must be a number, got {value!r}")
-        try:
-            return float(value)
-        except OverflowError:  # an int beyond 1e308
-            raise ConfigError(f"{key} must be a finite number, got an integer of "
-                              f"{len(str(abs(value)))} digits") from None
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{key} must be a string, got {value!r}")
-        return value
-    if dataclasses.is_dataclass(tp):
-        return _from_dict(tp, value, key)
-    raise ConfigError(f"{key}: unsupported type {_type_name(tp)}")  # pragma: no cover
-
-
-def _from_dict(cls: Any, data: Any, prefix: str) -> Any:
-    where = prefix or "the configuration"
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where} must be a mapping of keys to values, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name for f in dataclasses.fields(cls)}
-    kwargs = {}
-    for key, value in data.items():
-        full = f"{prefix}.{key}" if prefix else str(key)
-        if key not in fields:
-            close = difflib.get_close_matches(str(key), sorted(fields), n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(
-                f"unknown key {full!r}{hint} (known keys in {where}: {', '.join(sorted(fields))})"
-            )
-        kwargs[key] = _coerce(value, hints[key], full)
-    try:
-        return cls(**kwargs)
-    except ConfigError as err:  # a section's own check names the field: add the section
-        if prefix and not str(err).startswith(f"{prefix}."):
-            raise ConfigError(f"{prefix}.{err}") from err
-        raise
-    except (TypeError, ValueError) as err:  # pragma: no cover - defensive
-        raise ConfigError(f"{where}: {err}") from err
-
-
 def config_from_dict(data: dict[str, Any] | None) -> Config:
     """Build a :class:`Config` from a (possibly partial) nested dict; missing keys take defaults.
 
@@ -476,7 +409,7 @@ def config_from_dict(data: dict[str, Any] | None) -> Config:
     ConfigError
         Unknown key, wrong type or out-of-range value.
     """
-    return _from_dict(Config, data, "")
+    return from_dict(Config, data, "")
 
 
 def config_to_dict(cfg: Config) -> dict[str, Any]:
@@ -556,10 +489,13 @@ MAX_CONFIG_DEPTH = 16
 
 
 _SECTION_COMMENTS = {
-    "topics": "Topic names in your bag (`terragp bag inspect BAG` lists them); null = absent.",
+    "topics": "Topic names in your bag (`terragp bag inspect BAG` lists them); null = absent "
+    "(odometry: null -> poses from tf; joy: null -> weak labels).",
+    "frames": "tf frames: poses are odom -> base (from odometry, or chained through tf).",
     "joy": "Index of the joystick button that marks untraversable terrain (rising edge).",
-    "camera": "T_base_camera: cloud frame -> base_link. Optical frames: z forward, x right, "
-    "y down. source: auto (tf_static if the bag has it, else these values) | config | tf_static.",
+    "camera": "T_base_camera: cloud frame -> base frame (base_frame null = frames.base). Optical "
+    "frames: z forward, x right, y down. source: auto (the bag's tf tree if it chains the base "
+    "to the clouds' frame, else these values) | config | tf_static | tf_tree.",
     "timing": "Odometry must lie within odometry_tolerance_s of each cloud stamp.",
     "grid": "Terrain patch: n_cells x n_cells of cell_size_m (seed 000: 5 x 5 of 0.25 m).",
     "labelling": "Untraversable poses added ahead of the robot at each button press.",

@@ -65,12 +65,21 @@ def test_not_a_bag(tmp_path):
 
 @pytest.mark.parametrize("flavour", ["ros1", "mcap"])
 def test_missing_topic_names_existing_topics(tmp_path, flavour):
+    # issue 11: a missing topic's error says when the bag has no topic of the needed type, and
+    # otherwise lists only the topics of that type (never the clouds or tf for a joystick)
     bag = plain.write_plain_demo(tmp_path / name(flavour), flavour, joy=False)
     with pytest.raises(LogReadError, match=(
-            r"no topic '/joy' for the joystick; set topics.joy .* topics in this bag: "
-            r"/camera/points \(sensor_msgs/PointCloud2\), /imu/data \(sensor_msgs/Imu\), "
-            r"/odom \(nav_msgs/Odometry\)")):
+            r"no topic '/joy' for the joystick; this bag has no topic of type sensor_msgs/Joy: "
+            r"set topics.joy: null to train without button presses")) as err:
         read_demonstration_log(bag, CFG)
+    assert "/camera/points" not in str(err.value) and "/odom" not in str(err.value)
+    wrong = Config(joy=JoyConfig(button=2), topics=TopicsConfig(odometry="/odometry/filtered"))
+    with pytest.raises(LogReadError, match=(
+            r"no topic '/odometry/filtered' for the odometry; set topics.odometry in your config "
+            r"\(`terragp config dump`\) to one of the nav_msgs/Odometry topics in this bag: "
+            r"/odom or set topics.odometry: null")) as err:
+        read_demonstration_log(bag, wrong)
+    assert "/camera/points" not in str(err.value) and "/imu/data" not in str(err.value)
 
 
 def test_missing_imu_suggests_null(tmp_path):

@@ -10,17 +10,17 @@ present. Topics and the button come from ``config.topics`` and ``config.joy``.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from terragp.config import Config
+from terragp.config import CameraConfig, Config
 from terragp.errors import LogReadError
 from terragp.io.rosbag.decode import (
     CloudCollector,
     ImuCollector,
     JoyCollector,
     PoseCollector,
-    TfCollector,
 )
 from terragp.io.rosbag.messages import header_msg, xyz_to_pointcloud2
 from terragp.io.rosbag.reader import (
@@ -34,6 +34,7 @@ from terragp.io.rosbag.reader import (
     resolve_bag_path,
     topic_connections,
 )
+from terragp.io.rosbag.tf import TfBuffer
 from terragp.io.rosbag.topics import CLOUD_TYPES, IMU_TYPES, JOY_TYPES, ODOMETRY_TYPES, TF_TYPES
 from terragp.io.rosbag.typestore import grid_map_typestore, with_tf_types
 from terragp.io.rosbag.writer import (
@@ -41,6 +42,7 @@ from terragp.io.rosbag.writer import (
     add_imu,
     add_meta,
     add_pose_series,
+    add_tf_series,
     add_tf_static,
 )
 from terragp.logs import DemonstrationLog, PointCloudFrame, PoseSeries
@@ -56,17 +58,27 @@ _JOY_RELEASE_NS = 100_000_000  # the button is released 0.1 s after each press
 def read_demonstration_log(bag: str | Path, config: Config | None = None) -> DemonstrationLog:
     """Read a traversability demonstration from a bag.
 
-    Topics (``config.topics``): ``clouds`` (``sensor_msgs/PointCloud2``), ``odometry``
-    (``nav_msgs/Odometry``, poses of ``base_link`` in ``odom``), ``joy`` (``sensor_msgs/Joy``;
-    the rising edges of button ``config.joy.button`` are the "untraversable" events; the button
-    counts as released before the first message), ``imu``
-    (``sensor_msgs/Imu``, optional: ``null`` in the config), ``ground_truth``
-    (``nav_msgs/Odometry``, used when present).
+    Topics (``config.topics``; any may be ``null``): ``clouds`` (``sensor_msgs/PointCloud2``,
+    required), ``odometry`` (``nav_msgs/Odometry``, poses of ``base_link`` in ``odom``; with
+    ``null`` the poses come from the tf tree, below), ``joy`` (``sensor_msgs/Joy``; the rising
+    edges of button ``config.joy.button`` are the "untraversable" events; the button counts as
+    released before the first message; with ``null`` there are no presses and
+    ``meta["joystick"]`` is false), ``imu`` (``sensor_msgs/Imu``, optional), ``ground_truth``
+    (``nav_msgs/Odometry``, used when present), ``tf`` and ``tf_static``
+    (``tf2_msgs/TFMessage`` or ROS 1 ``tf/tfMessage``).
 
-    Clouds stay in their own frame (``PointCloudFrame.frame_id``, typically a camera optical
-    frame); ``camera_extrinsic`` maps them to ``base_link``: by default (``camera.source:
-    auto``) from the bag's ``/tf_static`` when it holds a chain from ``camera.base_frame`` to the
-    clouds' frame, else from ``config.camera`` (``meta["camera_extrinsic_source"]`` says which).
+    Poses from the tf tree: ``T_odom_base`` from ``frames.odom`` to ``frames.base`` through any
+    intermediate frames, each dynamic edge interpolated (linear position, slerp) at the cloud
+    stamps and at its own samples (:class:`~terragp.io.rosbag.tf.TfBuffer`); a cloud further
+    than ``timing.odometry_tolerance_s`` outside the recorded transforms has no pose.
+
+    Clouds stay in their own frame (``PointCloudFrame.frame_id``); ``camera_extrinsic`` maps
+    them to the base frame (``camera.base_frame``, default ``frames.base``). With
+    ``camera.source: auto`` it comes from the tf tree (static, or dynamic: a lidar frame reached
+    through ``/tf``) when it chains the base to the clouds' header frame, else from
+    ``config.camera``; a dynamic transform that changes during the bag moves each cloud into the
+    base frame at its own stamp (the extrinsic is then the identity).
+    ``meta["camera_extrinsic_source"]`` and ``meta["pose_source"]`` say which was used.
     Non-finite points are dropped.
 
     Parameters
@@ -83,49 +95,126 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
     Raises
     ------
     LogReadError
-        Corrupt or truncated bag; missing topic (the message names those that exist); wrong
-        message type on a topic; an empty cloud; time going backwards on a topic; a cloud
-        without odometry within ``timing.odometry_tolerance_s``; a joystick without the
-        configured button; no usable transform for the clouds' frame.
+        Corrupt or truncated bag; missing topic (the message names those of the right type, or
+        says that the bag has none); wrong message type on a topic; an empty cloud; time going
+        backwards on a topic; a cloud without a pose within ``timing.odometry_tolerance_s``; a
+        joystick without the configured button; no tf chain for the poses or the extrinsic.
     """
     cfg = config or Config()
     path = resolve_bag_path(bag)
     tp = cfg.topics
+    if tp.clouds is None:
+        raise LogReadError(
+            f"{path}: topics.clouds is null, but a traversability demonstration needs point "
+            f"clouds: set topics.clouds to a sensor_msgs/PointCloud2 topic "
+            f"(`terragp bag inspect {path}` lists them)")
     with open_bag(path) as reader:
         conns = topic_connections(reader, path, tp.clouds, CLOUD_TYPES, "point clouds",
                                   "topics.clouds")
-        conns += topic_connections(reader, path, tp.odometry, ODOMETRY_TYPES, "odometry",
-                                   "topics.odometry")
-        conns += topic_connections(reader, path, tp.joy, JOY_TYPES, "joystick", "topics.joy")
+        if tp.odometry is not None:
+            conns += topic_connections(
+                reader, path, tp.odometry, ODOMETRY_TYPES, "odometry", "topics.odometry",
+                absent=f"or set topics.odometry: null to take the poses from the tf tree "
+                f"({cfg.frames.odom} -> {cfg.frames.base}, frames.odom and frames.base)")
+        if tp.joy is not None:
+            conns += topic_connections(
+                reader, path, tp.joy, JOY_TYPES, "joystick", "topics.joy",
+                absent="or set topics.joy: null to train without button presses (driven "
+                "patches traversable, untraversable ones from weak GESTALT labels)")
         if tp.imu is not None:
-            try:
-                conns += topic_connections(reader, path, tp.imu, IMU_TYPES, "IMU", "topics.imu")
-            except LogReadError as err:
-                raise LogReadError(
-                    f"{err} (or set topics.imu: null if the robot has no IMU)") from None
-        gt_topic = tp.ground_truth if any(
+            conns += topic_connections(reader, path, tp.imu, IMU_TYPES, "IMU", "topics.imu",
+                                       absent="or set topics.imu: null if the robot has no IMU")
+        gt_topic = tp.ground_truth if tp.ground_truth is not None and any(
             c.topic == tp.ground_truth for c in reader.connections) else None
         if gt_topic is not None:
             conns += topic_connections(reader, path, gt_topic, ODOMETRY_TYPES, "ground truth",
                                        "topics.ground_truth")
-        use_tf = cfg.camera.source == "tf_static" or (
-            cfg.camera.source == "auto" and any(
-                c.topic == tp.tf_static and c.msgtype in TF_TYPES for c in reader.connections))
-        if use_tf:
-            conns += topic_connections(reader, path, tp.tf_static, TF_TYPES, "static transforms",
-                                       "topics.tf_static")
-        clouds, odom, joy = CloudCollector(cfg), PoseCollector(cfg), JoyCollector(cfg)
-        imu, gt, tf = ImuCollector(cfg), PoseCollector(cfg), TfCollector()
-        handlers: dict[str, Handler] = {tp.clouds: clouds, tp.odometry: odom, tp.joy: joy}
-        if tp.imu is not None:
-            handlers[tp.imu] = imu
-        if gt_topic is not None:
-            handlers[gt_topic] = gt
-        if use_tf:
-            handlers[tp.tf_static] = tf
+        tf = TfBuffer(cfg)
+        handlers: dict[str, Handler] = {}
+        conns += _tf_connections(reader, path, cfg, handlers, tf)
+        clouds, odom = CloudCollector(cfg), PoseCollector(cfg)
+        joy, imu, gt = JoyCollector(cfg), ImuCollector(cfg), PoseCollector(cfg)
+        handlers[tp.clouds] = clouds
+        for topic, collector in ((tp.odometry, odom), (tp.joy, joy), (tp.imu, imu),
+                                 (gt_topic, gt)):
+            if topic is not None:
+                handlers[topic] = collector
         counts = iterate_messages(reader, path, handlers, conns)
         recorded = recorded_meta(reader, path)
 
+    frames = _checked_clouds(clouds, path, cfg)
+    cloud_frame = frames[0].frame_id
+    if tp.odometry is not None:
+        poses, pose_source = odom.series(path, tp.odometry), f"odometry {tp.odometry}"
+    else:
+        poses, pose_source = _tf_poses(tf, frames, path, cfg)
+    frames, dropped = _check_clouds_have_odometry(frames, poses, path, cfg,
+                                                  tp.odometry is not None)
+    extrinsic, source, frames, dropped_tf = _extrinsic(tf, frames, cloud_frame, path, cfg)
+    buttons = (joy.rising_edges(path, tp.joy, counts.get(tp.joy, 0)) if tp.joy is not None
+               else np.zeros(0, dtype=np.int64))
+    imu_series, imu_info = (imu.series(path, tp.imu) if tp.imu is not None else (None, {}))
+    ground_truth = gt.series(path, gt_topic) if gt_topic is not None else None
+
+    meta = merge_meta(recorded, {
+        "source": str(path),
+        "flavour": flavour_of(path),
+        "topics": {"clouds": tp.clouds, "odometry": tp.odometry, "joy": tp.joy, "imu": tp.imu,
+                   "ground_truth": gt_topic, "tf": tp.tf, "tf_static": tp.tf_static},
+        "joy_button": cfg.joy.button,
+        "joystick": tp.joy is not None,
+        "pose_source": pose_source,
+        "camera_extrinsic_source": source,
+        "camera_extrinsic_default": source == "config" and cfg.camera == CameraConfig(
+            base_frame=cfg.camera.base_frame, source=cfg.camera.source),
+        "clouds_dropped_empty": len(clouds.empty),
+        "clouds_dropped_without_odometry": dropped + dropped_tf,
+        **imu_info,
+    })
+    return DemonstrationLog(clouds=frames, odometry=poses, imu=imu_series,
+                            button_stamps_ns=buttons, camera_extrinsic=extrinsic,
+                            ground_truth=ground_truth, meta=meta)
+
+
+def _tf_connections(reader: Any, path: Path, cfg: Config, handlers: dict[str, Handler],
+                    tf: TfBuffer) -> list[Any]:
+    """The tf topics to read (and their handlers): those in the bag, plus a clear error when
+    the poses or ``camera.source`` need one that is absent."""
+    tp = cfg.topics
+    out: list[Any] = []
+    present = {t for t in (tp.tf, tp.tf_static) if t is not None and any(
+        c.topic == t and c.msgtype in TF_TYPES for c in reader.connections)}
+    if tp.odometry is None and not present:
+        if tp.tf is None and tp.tf_static is None:
+            raise LogReadError(
+                f"{path}: topics.odometry, topics.tf and topics.tf_static are all null, so there "
+                f"is no pose source: set topics.odometry to a nav_msgs/Odometry topic or "
+                f"topics.tf to the tf topic")
+        topic_connections(reader, path, tp.tf or tp.tf_static or "", TF_TYPES,
+                          "poses (topics.odometry is null: the tf tree)",
+                          "topics.tf" if tp.tf else "topics.tf_static",
+                          absent="or set topics.odometry to a nav_msgs/Odometry topic")
+    if cfg.camera.source == "tf_static":
+        if tp.tf_static is None:
+            raise LogReadError("camera.source is tf_static but topics.tf_static is null; set "
+                               "topics.tf_static or camera.source: auto")
+        topic_connections(reader, path, tp.tf_static, TF_TYPES, "static transforms",
+                          "topics.tf_static")
+    if cfg.camera.source == "tf_tree" and not present:
+        raise LogReadError(
+            f"{path}: camera.source is tf_tree but the bag has neither {tp.tf} nor "
+            f"{tp.tf_static} as tf2_msgs/TFMessage; set camera.source: auto or config")
+    if cfg.camera.source == "config" and tp.odometry is not None:
+        return out  # nothing needs the tree
+    for topic in sorted(present):
+        out += [c for c in reader.connections if c.topic == topic and c.msgtype in TF_TYPES]
+        handlers[topic] = tf.static if topic == tp.tf_static else tf.dynamic
+    return out
+
+
+def _checked_clouds(clouds: CloudCollector, path: Path, cfg: Config) -> list[PointCloudFrame]:
+    """The non-empty clouds, in time order and one frame (errors otherwise)."""
+    tp = cfg.topics
     if clouds.count == 0:
         raise LogReadError(f"{path}: topic {tp.clouds} holds no point clouds")
     if clouds.empty and not cfg.timing.skip_empty_clouds:
@@ -145,42 +234,82 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
             f"{path}: clouds on {tp.clouds} come in several frames ({', '.join(cloud_frames)}); "
             f"terragp needs one camera frame per topic"
         )
-    odometry = odom.series(path, tp.odometry)
-    frames, dropped = _check_clouds_have_odometry(frames, odometry, path, cfg)
-    buttons = joy.rising_edges(path, tp.joy, counts.get(tp.joy, 0))
-    imu_series, imu_info = (imu.series(path, tp.imu) if tp.imu is not None else (None, {}))
-    ground_truth = gt.series(path, gt_topic) if gt_topic is not None else None
+    return frames
 
-    cloud_frame = cloud_frames[0]
-    base = cfg.camera.base_frame
-    if cloud_frame == base:
-        extrinsic, source = np.eye(4), "identity (clouds already in base frame)"
-    elif use_tf and (found := tf.lookup(base, cloud_frame)) is not None:
-        extrinsic, source = found, f"{tp.tf_static}"
-    elif cfg.camera.source == "tf_static":
-        known = ", ".join(f"{a}->{b}" for a, b in sorted(tf.edges)) or "none"
+
+def _tf_poses(tf: TfBuffer, frames: list[PointCloudFrame], path: Path,
+              cfg: Config) -> tuple[PoseSeries, str]:
+    """``T_odom_base`` from the tf tree at the cloud stamps and the chain's own samples."""
+    from scipy.spatial.transform import Rotation
+
+    odom, base = cfg.frames.odom, cfg.frames.base
+    chain = tf.chain(odom, base)
+    if chain is None:
         raise LogReadError(
-            f"{path}: {tp.tf_static} has no transform chain from {base!r} to the clouds' "
-            f"frame {cloud_frame!r} (static transforms: {known}); set camera.source: config "
-            f"and give the extrinsic, or fix camera.base_frame"
-        )
-    else:  # "config", or "auto" without a usable static transform
-        extrinsic, source = cfg.camera.extrinsic(), "config"
+            f"{path}: topics.odometry is null, so the poses come from the tf tree, but it has "
+            f"no chain from frames.odom {odom!r} to frames.base {base!r} (transforms in this "
+            f"bag: {tf.describe_edges()}); set frames.odom and frames.base to frames of this "
+            f"tree, or topics.odometry to a nav_msgs/Odometry topic")
+    cloud_stamps = np.array([c.stamp_ns for c in frames], dtype=np.int64)
+    stamps = np.unique(np.concatenate([cloud_stamps, tf.stamps(chain)]))
+    tol = round(cfg.timing.odometry_tolerance_s * 1e9)
+    T, valid = tf.lookup(chain, stamps, tol)
+    if not valid.any():
+        raise LogReadError(
+            f"{path}: no cloud lies within timing.odometry_tolerance_s = "
+            f"{cfg.timing.odometry_tolerance_s} s of the tf chain {chain.describe()} (clouds "
+            f"{cloud_stamps[0] / 1e9:.3f}-{cloud_stamps[-1] / 1e9:.3f} s); check that clouds "
+            f"and tf share a clock, or set timing.use_header_stamps: false")
+    T, stamps = T[valid], stamps[valid]
+    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
+    poses = PoseSeries(stamp_ns=stamps, position=T[:, :3, 3].copy(), orientation=q,
+                       frame_id=odom, child_frame_id=base)
+    kind = "static" if chain.is_static else "interpolated at the cloud stamps"
+    return poses, f"tf {chain.describe()} ({kind})"
 
-    meta = merge_meta(recorded, {
-        "source": str(path),
-        "flavour": flavour_of(path),
-        "topics": {"clouds": tp.clouds, "odometry": tp.odometry, "joy": tp.joy, "imu": tp.imu,
-                   "ground_truth": gt_topic},
-        "joy_button": cfg.joy.button,
-        "camera_extrinsic_source": source,
-        "clouds_dropped_empty": len(clouds.empty),
-        "clouds_dropped_without_odometry": dropped,
-        **imu_info,
-    })
-    return DemonstrationLog(clouds=frames, odometry=odometry, imu=imu_series,
-                            button_stamps_ns=buttons, camera_extrinsic=extrinsic,
-                            ground_truth=ground_truth, meta=meta)
+
+#: A dynamic extrinsic that moves less than this (m, rad) over the bag is one transform.
+_EXTRINSIC_STILL = 1e-6
+
+
+def _extrinsic(tf: TfBuffer, frames: list[PointCloudFrame], cloud_frame: str, path: Path,
+               cfg: Config) -> tuple[np.ndarray, str, list[PointCloudFrame], int]:
+    """``T_base_cloud``, where it came from, the clouds (moved into the base frame when the
+    transform changes during the bag) and the clouds dropped for want of a transform."""
+    tp, base, src = cfg.topics, cfg.base_frame, cfg.camera.source
+    if cloud_frame == base:
+        return np.eye(4), "identity (clouds already in base frame)", frames, 0
+    chain = None
+    if src in ("auto", "tf_tree", "tf_static"):
+        chain = tf.chain(base, cloud_frame, static_only=src == "tf_static")
+    if chain is None:
+        if src in ("tf_static", "tf_tree"):
+            raise LogReadError(
+                f"{path}: the tf tree has no transform chain from {base!r} to the clouds' frame "
+                f"{cloud_frame!r} (transforms: {tf.describe_edges()}); set camera.source: "
+                f"config and give the extrinsic, or fix camera.base_frame / frames.base")
+        return cfg.camera.extrinsic(), "config", frames, 0
+    if chain.is_static:
+        return tf.lookup(chain, np.zeros(1, dtype=np.int64), 0)[0][0], f"{tp.tf_static}",             frames, 0
+    stamps = np.array([c.stamp_ns for c in frames], dtype=np.int64)
+    T, valid = tf.lookup(chain, stamps, round(cfg.timing.odometry_tolerance_s * 1e9))
+    if not valid.all() and not cfg.timing.skip_clouds_without_odometry:
+        i = int(np.flatnonzero(~valid)[0])
+        raise LogReadError(
+            f"{path}: cloud {i} (stamp {stamps[i] / 1e9:.9f} s) has no transform "
+            f"{chain.describe()} within timing.odometry_tolerance_s; set "
+            f"timing.skip_clouds_without_odometry: true to drop such clouds")
+    if not valid.any():
+        raise LogReadError(f"{path}: no cloud has a transform {chain.describe()} within "
+                           f"timing.odometry_tolerance_s")
+    kept = [c for c, v in zip(frames, valid, strict=True) if v]
+    T = T[valid]
+    if np.abs(T - T[0]).max() <= _EXTRINSIC_STILL:
+        return T[0], f"{tp.tf} ({chain.describe()}, constant)", kept, int((~valid).sum())
+    moved = [PointCloudFrame(stamp_ns=c.stamp_ns, frame_id=base,
+                             points=np.asarray(c.points, dtype=float) @ Tk[:3, :3].T + Tk[:3, 3])
+             for c, Tk in zip(kept, T, strict=True)]
+    return np.eye(4), f"{tp.tf} ({chain.describe()}, per cloud)", moved, int((~valid).sum())
 
 
 def clouds_in_base_frame(log: DemonstrationLog, base_frame: str = "base_link"
@@ -206,7 +335,9 @@ def clouds_in_base_frame(log: DemonstrationLog, base_frame: str = "base_link"
 
 
 def _check_clouds_have_odometry(clouds: list[PointCloudFrame], odom: PoseSeries, bag: Path,
-                                cfg: Config) -> tuple[list[PointCloudFrame], int]:
+                                cfg: Config, from_odometry: bool = True
+                                ) -> tuple[list[PointCloudFrame], int]:
+    what = "odometry" if from_odometry else "tf pose"
     tol_ns = round(cfg.timing.odometry_tolerance_s * 1e9)
     st = odom.stamp_ns
     kept, dropped = [], 0
@@ -221,16 +352,16 @@ def _check_clouds_have_odometry(clouds: list[PointCloudFrame], odom: PoseSeries,
             dropped += 1
             continue
         raise LogReadError(
-            f"{bag}: no odometry within {cfg.timing.odometry_tolerance_s} s of cloud {i} "
-            f"(stamp {c.stamp_ns / 1e9:.9f} s; nearest odometry {gap / 1e9:.3f} s away; odometry "
+            f"{bag}: no {what} within {cfg.timing.odometry_tolerance_s} s of cloud {i} "
+            f"(stamp {c.stamp_ns / 1e9:.9f} s; nearest {what} {gap / 1e9:.3f} s away; {what} "
             f"spans {st[0] / 1e9:.3f}-{st[-1] / 1e9:.3f} s). Raise timing.odometry_tolerance_s, "
             f"set timing.skip_clouds_without_odometry: true, or check that both topics use the "
             f"same clock"
         )
     if not kept:
         raise LogReadError(
-            f"{bag}: none of the {len(clouds)} clouds has odometry within "
-            f"{cfg.timing.odometry_tolerance_s} s; check that clouds and odometry share a clock"
+            f"{bag}: none of the {len(clouds)} clouds has a {what} within "
+            f"{cfg.timing.odometry_tolerance_s} s; check that clouds and {what}s share a clock"
         )
     return kept, dropped
 
@@ -268,12 +399,18 @@ def write_demonstration_log(log: DemonstrationLog, path: str | Path, flavour: st
     tp = cfg.topics
     if len(log.odometry.stamp_ns) == 0:
         raise ValueError("the demonstration log has no odometry; nothing to anchor the bag on")
+    if tp.clouds is None or (tp.odometry is None and tp.tf is None):
+        raise ValueError("a demonstration bag needs topics.clouds, and topics.odometry or "
+                         "topics.tf for the poses; set them to topic names")
     w = BagWriter(path, flavour, force, with_tf_types(grid_map_typestore(flavour)))
     ts = w.ts
     w.topic(tp.clouds, "sensor_msgs/msg/PointCloud2")
     for i, c in enumerate(log.clouds):
         w.add(tp.clouds, c.stamp_ns, xyz_to_pointcloud2(ts, c.points, c.stamp_ns, c.frame_id, i))
-    add_pose_series(w, tp.odometry, log.odometry)
+    if tp.odometry is not None:
+        add_pose_series(w, tp.odometry, log.odometry)
+    elif tp.tf is not None:  # no odometry topic: the poses as odom -> base_link on /tf
+        add_tf_series(w, tp.tf, log.odometry)
     if log.imu is not None and tp.imu is not None:
         add_imu(w, tp.imu, log.imu)
     if log.ground_truth is not None and tp.ground_truth is not None:
@@ -290,15 +427,16 @@ def write_demonstration_log(log: DemonstrationLog, path: str | Path, flavour: st
         hold = _JOY_RELEASE_NS if i + 1 == presses.size else min(
             _JOY_RELEASE_NS, int(presses[i + 1] - s) // 2)
         events += [(int(s), 1), (int(s) + max(hold, 1), 0)]
-    w.topic(tp.joy, "sensor_msgs/msg/Joy")
-    for seq, (stamp, state) in enumerate(events):
+    if tp.joy is not None:
+        w.topic(tp.joy, "sensor_msgs/msg/Joy")
+    for seq, (stamp, state) in enumerate(events if tp.joy is not None else []):
         buttons = np.zeros(n_buttons, dtype=np.int32)
         buttons[cfg.joy.button] = state
         w.add(tp.joy, stamp, joy_cls(header=header_msg(ts, stamp, "joy", seq),
                                      axes=np.zeros(8, dtype=np.float32), buttons=buttons))
     frames = sorted({c.frame_id for c in log.clouds})
-    if len(frames) == 1 and frames[0] != cfg.camera.base_frame:
-        add_tf_static(w, tp.tf_static, cfg.camera.base_frame, frames[0], log.camera_extrinsic, t0)
+    if len(frames) == 1 and frames[0] != cfg.base_frame and tp.tf_static is not None:
+        add_tf_static(w, tp.tf_static, cfg.base_frame, frames[0], log.camera_extrinsic, t0)
     add_meta(w, "demonstration", {"meta": log.meta})
     return w.close()
 

@@ -70,15 +70,22 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
     tp = cfg.topics
     if tp.imu is None:
         raise LogReadError("a drive needs an IMU: set topics.imu to your sensor_msgs/Imu topic")
+    if tp.cmd is None:
+        raise LogReadError("topics.cmd is null, but a drive needs its commands: set topics.cmd "
+                           "to a geometry_msgs/Twist or TwistStamped topic")
+    if tp.odometry is None and require_odometry:
+        raise LogReadError("topics.odometry is null, but training a motion model needs the "
+                           "measured poses: set topics.odometry to a nav_msgs/Odometry topic")
     accepted = COMMAND_TYPES if cfg.motion.command_type == "auto" else (
         f"geometry_msgs/msg/{cfg.motion.command_type}",)
     with open_bag(path) as reader:
         conns = topic_connections(reader, path, tp.cmd, accepted, "drive commands", "topics.cmd")
         conns += topic_connections(reader, path, tp.imu, IMU_TYPES, "IMU", "topics.imu")
-        has_odom = require_odometry or any(c.topic == tp.odometry for c in reader.connections)
+        has_odom = tp.odometry is not None and (
+            require_odometry or any(c.topic == tp.odometry for c in reader.connections))
         cmd, imu, odom = CommandCollector(cfg), ImuCollector(cfg), PoseCollector(cfg)
         handlers: dict[str, Handler] = {tp.cmd: cmd, tp.imu: imu}
-        if has_odom:
+        if has_odom and tp.odometry is not None:
             conns += topic_connections(reader, path, tp.odometry, ODOMETRY_TYPES, "odometry",
                                        "topics.odometry")
             handlers[tp.odometry] = odom
@@ -88,7 +95,7 @@ def read_drive_log(bag: str | Path, config: Config | None = None,
     commands = cmd.series(path, tp.cmd)
     stamps = commands.stamp_ns
     imu_series, imu_info = imu.series(path, tp.imu)
-    if has_odom:
+    if has_odom and tp.odometry is not None:
         pose = odom.series(path, tp.odometry)
     else:  # placeholder: standing at the origin of odom at the first command
         pose = PoseSeries(stamp_ns=stamps[:1], position=np.zeros((1, 3)),
@@ -127,8 +134,8 @@ def write_drive_log(log: DriveLog, path: str | Path, flavour: str = "mcap",
     """
     cfg = config or Config()
     tp = cfg.topics
-    if tp.imu is None:
-        raise ValueError("a drive log needs topics.imu; set it to a topic name")
+    if tp.imu is None or tp.cmd is None:
+        raise ValueError("a drive log needs topics.imu and topics.cmd; set them to topic names")
     w = BagWriter(path, flavour, force, grid_map_typestore(flavour))
     ts = w.ts
     t = ts.types
@@ -147,7 +154,8 @@ def write_drive_log(log: DriveLog, path: str | Path, flavour: str = "mcap",
                 header=header_msg(ts, int(stamp), "base_link", i), twist=twist)
         w.add(tp.cmd, int(stamp), msg)
     add_imu(w, tp.imu, log.imu)
-    add_pose_series(w, tp.odometry, log.pose)
+    if tp.odometry is not None:  # null: a drive recorded without odometry
+        add_pose_series(w, tp.odometry, log.pose)
     add_meta(w, "drive", {
         "meta": log.meta, "track_width_m": float(log.track_width_m),
         "terrain": None if log.terrain is None else [str(x) for x in log.terrain]})

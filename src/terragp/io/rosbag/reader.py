@@ -44,6 +44,7 @@ __all__ = [
     "Handler",
     "topic_list",
     "short_type",
+    "topics_of_type",
     "topic_connections",
     "iterate_messages",
     "message_stamp",
@@ -191,25 +192,38 @@ def short_type(msgtype: str) -> str:
     return msgtype.replace("/msg/", "/")
 
 
+def topics_of_type(reader: Any, accepted: tuple[str, ...]) -> list[str]:
+    """The bag's topics carrying one of the ``accepted`` types, sorted."""
+    return sorted({c.topic for c in reader.connections if c.msgtype in accepted})
+
+
 def topic_connections(reader: Any, bag: Path, topic: str, accepted: tuple[str, ...], role: str,
-                      key: str) -> list[Any]:
+                      key: str, absent: str = "") -> list[Any]:
     """The connections of ``topic``, which must exist and carry one of the ``accepted`` types.
 
     ``role`` ("odometry", ...) and ``key`` (``topics.odometry``) name what the topic is for and
-    the config key to change; the error lists the topics the bag does have.
+    the config key to change; the error lists the bag's topics of an accepted type, or says
+    that it has none, then ``absent`` (what to do without such a topic, e.g. set the key to
+    null).
     """
+    types = " or ".join(map(short_type, accepted))
+    fitting = topics_of_type(reader, accepted)
+    if fitting:
+        where = (f"set {key} in your config (`terragp config dump`) to one of the {types} "
+                 f"topics in this bag: {', '.join(fitting)}")
+    else:
+        where = f"this bag has no topic of type {types}"
+    tail = f" {absent}" if absent else ""
+    if not fitting and absent:
+        tail = f": {absent.removeprefix('or ')}"
     conns = [c for c in reader.connections if c.topic == topic]
     if not conns:
-        raise LogReadError(
-            f"{bag}: no topic {topic!r} for the {role}; set {key} in your config "
-            f"(`terragp config dump`) to one of the topics in this bag: {topic_list(reader)}"
-        )
+        raise LogReadError(f"{bag}: no topic {topic!r} for the {role}; {where}{tail}")
     wrong = sorted({c.msgtype for c in conns if c.msgtype not in accepted})
     if wrong:
         raise LogReadError(
             f"{bag}: topic {topic!r} carries {', '.join(map(short_type, wrong))}, but the {role} "
-            f"must be {' or '.join(map(short_type, accepted))}; set {key} to a topic of that type "
-            f"(topics in this bag: {topic_list(reader)})"
+            f"must be {types}; {where}{tail}"
         )
     return conns
 

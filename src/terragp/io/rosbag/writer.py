@@ -37,6 +37,7 @@ __all__ = [
     "add_pose_series",
     "add_imu",
     "add_tf_static",
+    "add_tf_series",
     "add_meta",
 ]
 
@@ -213,24 +214,44 @@ def add_imu(w: BagWriter, topic: str, imu: ImuSeries) -> None:
         ))
 
 
-def add_tf_static(w: BagWriter, topic: str, parent: str, child: str, t_pc: np.ndarray,
-                  stamp: int) -> None:
-    """The transform ``T_parent_child`` (4x4) as a latched ``tf2_msgs/TFMessage`` on ``topic``."""
+def _transform_stamped(ts: Any, stamp: int, parent: str, child: str, t_pc: np.ndarray) -> Any:
     from scipy.spatial.transform import Rotation
 
-    ts = with_tf_types(w.ts)
     t = ts.types
     q = Rotation.from_matrix(np.asarray(t_pc)[:3, :3]).as_quat()
     p = np.asarray(t_pc)[:3, 3]
-    tr = t["geometry_msgs/msg/TransformStamped"](
+    return t["geometry_msgs/msg/TransformStamped"](
         header=header_msg(ts, stamp, parent),
         child_frame_id=child,
         transform=t["geometry_msgs/msg/Transform"](
             translation=t["geometry_msgs/msg/Vector3"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
             rotation=t["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]),
                                                        z=float(q[2]), w=float(q[3]))))
+
+
+def add_tf_static(w: BagWriter, topic: str, parent: str, child: str, t_pc: np.ndarray,
+                  stamp: int) -> None:
+    """The transform ``T_parent_child`` (4x4) as a latched ``tf2_msgs/TFMessage`` on ``topic``."""
+    ts = with_tf_types(w.ts)
+    tr = _transform_stamped(ts, stamp, parent, child, t_pc)
     w.topic(topic, "tf2_msgs/msg/TFMessage", latched=True)
-    w.add(topic, stamp, t["tf2_msgs/msg/TFMessage"](transforms=[tr]))
+    w.add(topic, stamp, ts.types["tf2_msgs/msg/TFMessage"](transforms=[tr]))
+
+
+def add_tf_series(w: BagWriter, topic: str, poses: PoseSeries) -> None:
+    """``poses`` as dynamic transforms ``frame_id -> child_frame_id`` (one
+    ``tf2_msgs/TFMessage`` per pose) on ``topic``, as a robot without an odometry topic
+    records them on ``/tf``."""
+    from scipy.spatial.transform import Rotation
+
+    ts = with_tf_types(w.ts)
+    w.topic(topic, "tf2_msgs/msg/TFMessage")
+    rot = Rotation.from_quat(np.asarray(poses.orientation, dtype=float)).as_matrix()
+    for i, stamp in enumerate(np.asarray(poses.stamp_ns, dtype=np.int64)):
+        m = np.eye(4)
+        m[:3, :3], m[:3, 3] = rot[i], poses.position[i]
+        tr = _transform_stamped(ts, int(stamp), poses.frame_id, poses.child_frame_id, m)
+        w.add(topic, int(stamp), ts.types["tf2_msgs/msg/TFMessage"](transforms=[tr]))
 
 
 def _json_default(obj: Any) -> Any:
