@@ -5,21 +5,57 @@
 :func:`terragp.sim.simulate_demonstration` each, written by
 :func:`terragp.terrain.save_demonstration` or :func:`terragp.io.write_demonstration_log` (ROS 1,
 ROS 2 sqlite3 or MCAP). The bag is what ``train --bag`` and ``map --bag`` read.
+
+Bags are stamped as a robot's clock would stamp them: the simulated times (from 0) plus
+:data:`SIM_EPOCH_NS` (2024-01-01 00:00:00 UTC), never 1970 (a stamp of 0 means "the latest
+transform" to tf2). Everything else about the drive is unchanged; the ``.npz`` log keeps its
+times from 0.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
 from terragp._outdir import check_output_file
 from terragp.config import Config, as_config
 from terragp.sim.arena import ArenaConfig
+from terragp.logs import DemonstrationLog, DriveLog, PointCloudFrame
 from terragp.sim.arena_drive import DemonstrationConfig, simulate_demonstration
 
-__all__ = ["simulate_demonstration_bag", "simulate_demonstration_file"]
+__all__ = ["SIM_EPOCH_NS", "at_epoch", "simulate_demonstration_bag",
+           "simulate_demonstration_file"]
+
+#: The clock a simulated bag starts at: 2024-01-01 00:00:00 UTC in ns since the Unix epoch.
+SIM_EPOCH_NS = 1_704_067_200 * 10**9
+
+_Log = TypeVar("_Log", DemonstrationLog, DriveLog)
+
+
+def _shift(series, offset: int):
+    """A copy of a stamped series (``stamp_ns``) ``offset`` ns later (``None`` stays)."""
+    if series is None:
+        return None
+    return dataclasses.replace(series, stamp_ns=np.asarray(series.stamp_ns, np.int64) + offset)
+
+
+def at_epoch(log: _Log, offset_ns: int = SIM_EPOCH_NS) -> _Log:
+    """``log`` with every stamp ``offset_ns`` later (default :data:`SIM_EPOCH_NS`): a
+    simulated log (times from 0) as a robot's clock would stamp it; nothing else changes."""
+    off = int(offset_ns)
+    if isinstance(log, DriveLog):
+        return dataclasses.replace(log, commands=_shift(log.commands, off),
+                                   imu=_shift(log.imu, off), pose=_shift(log.pose, off))
+    clouds = [PointCloudFrame(stamp_ns=int(c.stamp_ns) + off, points=c.points,
+                              frame_id=c.frame_id) for c in log.clouds]
+    return dataclasses.replace(
+        log, clouds=clouds, odometry=_shift(log.odometry, off), imu=_shift(log.imu, off),
+        ground_truth=_shift(log.ground_truth, off),
+        button_stamps_ns=np.asarray(log.button_stamps_ns, np.int64) + off)
 
 
 def simulate_demonstration_file(out_path: str | Path, quick: bool = False, random_state: int = 0,
@@ -81,7 +117,8 @@ def simulate_demonstration_bag(out_bag: str | Path, quick: bool = True, random_s
     -------
     dict
         ``bag``, ``flavour``, ``n_clouds``, ``n_presses``, ``path_length_m``, ``duration_s``,
-        ``simulate_s``, ``write_s``.
+        ``start_ns`` (:data:`SIM_EPOCH_NS` plus the first simulated stamp), ``simulate_s``,
+        ``write_s``.
 
     Raises
     ------
@@ -98,10 +135,12 @@ def simulate_demonstration_bag(out_bag: str | Path, quick: bool = True, random_s
     log = simulate_demonstration(random_state=int(random_state), quick=quick,
                                  config=demonstration, arena_config=arena_config)
     t1 = time.perf_counter()
-    written = write_demonstration_log(log, path, flavour=flavour, config=cfg, force=force)
+    written = write_demonstration_log(at_epoch(log), path, flavour=flavour, config=cfg,
+                                      force=force)
     t2 = time.perf_counter()
     return {"bag": str(written), "flavour": flavour, "n_clouds": len(log.clouds),
             "n_presses": int(np.asarray(log.button_stamps_ns).size),
             "path_length_m": float(log.meta.get("path_length_m", float("nan"))),
             "duration_s": float(log.meta.get("duration_s", float("nan"))),
+            "start_ns": SIM_EPOCH_NS + int(log.odometry.stamp_ns[0]),
             "simulate_s": t1 - t0, "write_s": t2 - t1}

@@ -25,7 +25,8 @@ def simulate_drive_bags(out_dir: str | Path, random_state: RNGLike = 0, quick: b
     (:func:`terragp.sim.drives.simulate_training_drives`,
     :func:`~terragp.sim.drives.simulate_test_drive`), written with
     :func:`terragp.io.write_drive_log` (commands, 100 Hz IMU, odometry = the true pose; per-step
-    terrain labels on ``/terragp/meta``).
+    terrain labels on ``/terragp/meta``), stamped from
+    :data:`terragp.sim.arena_bag.SIM_EPOCH_NS` (2024-01-01 UTC) as a robot's clock would.
 
     Parameters
     ----------
@@ -65,6 +66,7 @@ def simulate_drive_bags(out_dir: str | Path, random_state: RNGLike = 0, quick: b
     """
     from terragp._outdir import staged_output_dir
     from terragp.io import check_flavour, check_target, write_drive_log
+    from terragp.sim.arena_bag import at_epoch
     from terragp.sim.drives import (
         DEFAULT_TERRAINS,
         MAX_STEPS,
@@ -100,8 +102,8 @@ def simulate_drive_bags(out_dir: str | Path, random_state: RNGLike = 0, quick: b
     outputs = [p.name for p in [*names.values(), test_path]]
     with staged_output_dir(out, outputs, force=force, what="drive bags") as stage:
         for t, log in train.items():
-            write_drive_log(log, stage / names[t].name, flavour=flavour, config=cfg)
-        write_drive_log(test, stage / test_path.name, flavour=flavour, config=cfg)
+            write_drive_log(at_epoch(log), stage / names[t].name, flavour=flavour, config=cfg)
+        write_drive_log(at_epoch(test), stage / test_path.name, flavour=flavour, config=cfg)
     written = {t: str(names[t]) for t in train}
     test_written = str(test_path)
     t2 = time.perf_counter()

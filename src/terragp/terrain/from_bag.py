@@ -61,7 +61,9 @@ from terragp.config import Config, as_config
 from terragp.errors import InputError
 from terragp.logs import DemonstrationLog
 from terragp.terrain.classifiers import REPRESENTATION, check_method
+from terragp.terrain.gestalt import gestalt_features
 from terragp.terrain.gravity import interpolate_poses
+from terragp.terrain.labels import WEAK, WEAK_LABEL_SOURCE, WEAK_MARGIN, weak_untraversable
 from terragp.terrain.maps import DEFAULT_N_HEADINGS, TraversabilityMap, map_demonstration
 from terragp.terrain.model import (
     MODEL_KIND,
@@ -69,11 +71,12 @@ from terragp.terrain.model import (
     load_traversability_model,
     save_traversability_model,
 )
-from terragp.terrain.patches import build_patch_set
+from terragp.terrain.patches import PatchSet, build_patch_set, global_points
 from terragp.terrain.selection import check_selection
 from terragp.terrain.training import fit_traversability
 
 __all__ = [
+    "LOW_COVERAGE",
     "MAP_OUTPUTS",
     "MODEL_KIND",
     "MapFigure",
@@ -88,9 +91,66 @@ MAP_OUTPUTS = ("map.png", "map.npz", "map")
 # what a previous map may have left in the folder: the existence check and what --force replaces
 _PREVIOUS_MAP = (*MAP_OUTPUTS, "map.bag")
 
+#: A map covering less than this share of its cells is written with a warning.
+LOW_COVERAGE = 0.05
+#: Candidate poses of the weak labels: headings per cell, and the most cells.
+_WEAK_HEADINGS = 4
+_WEAK_MAX_CELLS = 200_000
+
 #: ``figure(tmap, log, out_png, title=...)`` draws ``map.png`` (e.g.
 #: :func:`terragp.evaluation.traversability_plots.traversability_map_figure`).
 MapFigure = Callable[..., Any]
+
+
+# ------------------------------------------------------------------------------ weak labels
+
+def _with_weak_labels(log: DemonstrationLog, ps: PatchSet, cfg: Config) -> tuple[PatchSet, dict]:
+    """``ps`` (driven patches, traversable) plus weak untraversable patches
+    (:func:`terragp.terrain.labels.weak_untraversable`) cut on a grid of poses over the whole
+    area the clouds saw, every half patch, at :data:`_WEAK_HEADINGS` headings."""
+    from terragp.terrain.maps import map_extent, map_patches
+
+    pcfg = cfg.grid
+    if pcfg.height_reference != "support":
+        raise InputError("weak labels (topics.joy: null) need grid.height_reference: support "
+                         "(their poses have no robot height of their own)")
+    pts = global_points(log)
+    e = map_extent(pts)
+    area = max((e[1] - e[0]) * (e[3] - e[2]), 0.0)
+    res = max(pcfg.half_m, float(np.sqrt(area / _WEAK_MAX_CELLS)))
+    mp = map_patches(pts, pcfg, resolution_m=res, extent=e, n_headings=_WEAK_HEADINGS)
+    K, C, nn = mp.heights.shape
+    X, Y = np.meshgrid(mp.x_m, mp.y_m, indexing="ij")
+    H = mp.heights.reshape(K * C, nn)
+    xy = np.tile(np.stack([X.ravel(), Y.ravel()], axis=1), (K, 1))
+    yaw = np.repeat(mp.headings_rad, C)
+    ok = np.flatnonzero(np.all(np.isfinite(H), axis=1))
+    G = gestalt_features(H[ok], pcfg.cell_size_m) if ok.size else np.zeros((0, 3))
+    clearance = 2.0 * pcfg.half_m * np.sqrt(2.0)  # no overlap with any driven patch
+    weak = ok[weak_untraversable(G, xy[ok], np.asarray(log.odometry.position)[:, :2],
+                                 clearance)]
+    n = int(weak.size)
+    Gw = gestalt_features(H[weak], pcfg.cell_size_m) if n else np.zeros((0, 3))
+    stamp = int(log.clouds[-1].stamp_ns) if log.clouds else 0
+    cat = {
+        "heights": np.concatenate([ps.heights.reshape(-1, nn), H[weak]]),
+        "gestalt": np.concatenate([ps.gestalt.reshape(-1, 3), Gw]),
+        "untraversable": np.concatenate([ps.untraversable, np.ones(n, dtype=bool)]),
+        "stamp_ns": np.concatenate([ps.stamp_ns, np.full(n, stamp, dtype=np.int64)]),
+        "position": np.concatenate([ps.position.reshape(-1, 3),
+                                    np.column_stack([xy[weak], np.zeros(n)])]),
+        "yaw": np.concatenate([ps.yaw, yaw[weak]]),
+        "source": np.concatenate([ps.source, np.full(n, WEAK, dtype=ps.source.dtype)]),
+        "press_index": np.concatenate([ps.press_index, np.full(n, -1, ps.press_index.dtype)]),
+        "ahead_m": np.concatenate([ps.ahead_m, np.zeros(n)]),
+        "n_points": np.concatenate([ps.n_points, np.zeros(n, dtype=ps.n_points.dtype)]),
+        "gt_untraversable": np.concatenate([ps.gt_untraversable, np.full(n, -1, np.int8)]),
+    }
+    info = {"untraversable_labels": f"weak: {WEAK_LABEL_SOURCE}", "weak_margin": WEAK_MARGIN,
+            "weak_candidates": int(ok.size), "weak_untraversable": n,
+            "weak_resolution_m": res, "weak_clearance_m": float(clearance)}
+    counts = dict(ps.counts, weak_candidates=int(ok.size), weak_untraversable=n)
+    return PatchSet(**cat, config=ps.config, counts=counts, meta=dict(ps.meta, **info)), info
 
 
 # ------------------------------------------------------------------------------ train
@@ -173,6 +233,16 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
         times["read_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         ps = build_patch_set(log, cfg.grid, cfg.labelling, show_progress=show_progress)
+        joystick = bool(log.meta.get("joystick", True))
+        labels_info: dict[str, Any] = {"untraversable_labels": "joystick presses"}
+        if not joystick and len(ps):
+            ps, labels_info = _with_weak_labels(log, ps, cfg)
+            warnings.warn(
+                f"{bag}: no joystick (topics.joy: null), so the model's "
+                f"{labels_info['weak_untraversable']} untraversable examples are weak labels "
+                f"({WEAK_LABEL_SOURCE}: patches away from the driven path with a GESTALT slope, "
+                f"roughness or step >= {WEAK_MARGIN} x the heuristic's thresholds), not an "
+                "operator's presses; the model file says so", UserWarning, stacklevel=2)
         times["patches_s"] = time.perf_counter() - t0
         y = ps.y
         n_pos = int(y.sum())
@@ -181,6 +251,14 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
                 f"{bag}: no labelled patch could be built ({json.dumps(ps.counts)}); check the "
                 "camera extrinsic (camera.*), grid.min_points_per_cell and that clouds overlap "
                 "the driven path")
+        if n_pos == 0 and not joystick:
+            raise InputError(
+                f"{bag}: no joystick (topics.joy: null) and none of the "
+                f"{labels_info.get('weak_candidates', 0)} patches away from the driven path is "
+                f"steep, rough or stepped enough for a weak untraversable label "
+                f"({WEAK_LABEL_SOURCE}: >= {WEAK_MARGIN} x the GESTALT thresholds), so the "
+                f"{len(ps)} driven patches are all traversable and a classifier cannot be "
+                "trained; record presses on a sensor_msgs/Joy topic (topics.joy)")
         if n_pos == 0 or n_pos == len(ps):
             which = "untraversable" if n_pos == 0 else "traversable"
             raise InputError(
@@ -200,10 +278,12 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
                     "bag_flavour": log.meta.get("flavour"),
                     "presses": int(np.asarray(log.button_stamps_ns).size),
                     "presses_without_patches": ps.meta.get("presses_without_patches", []),
-                    "skipped_presses": ps.meta.get("skipped_presses", [])}
+                    "skipped_presses": ps.meta.get("skipped_presses", []), **labels_info}
         frames = {"poses": log.odometry.frame_id, "robot": log.odometry.child_frame_id,
                   "clouds": log.clouds[0].frame_id if log.clouds else None,
-                  "camera_extrinsic_source": log.meta.get("camera_extrinsic_source")}
+                  "pose_source": log.meta.get("pose_source"),
+                  "camera_extrinsic_source": log.meta.get("camera_extrinsic_source"),
+                  "camera_extrinsic_default": log.meta.get("camera_extrinsic_default")}
         _, sha = save_traversability_model(
             out, fit.classifier, X[idx], y[idx], patch_config=cfg.grid,
             label_config=cfg.labelling,
@@ -212,6 +292,9 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
             force=force)
         return {"model": str(out), "method": method, "params": fit.params,
                 "n_patches": len(ps), "n_untraversable": n_pos, "n_train": int(idx.size),
+                "untraversable_labels": labels_info["untraversable_labels"],
+                "pose_source": log.meta.get("pose_source"),
+                "camera_extrinsic_source": log.meta.get("camera_extrinsic_source"),
                 "selection": fit.selection.get("selection"), "counts": ps.counts,
                 "training_data_sha256": sha, **times}
 
@@ -336,6 +419,19 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
             raise InputError(f"the map area is smaller than one cell of {resolution_m} m; lower "
                              "resolution_m or widen the extent")
         map_s = time.perf_counter() - t0
+        if not np.isfinite(np.asarray(tmap.probability, dtype=float)).any():
+            raise InputError(
+                f"{bag}: the map has no covered cell: none of its "
+                f"{tmap.x_m.size * tmap.y_m.size} cells has a complete patch (every one of the "
+                f"model's {tm.patch_config.n_cells} x {tm.patch_config.n_cells} cells of "
+                f"{tm.patch_config.cell_size_m} m with >= {tm.patch_config.min_points_per_cell} "
+                f"points); check the extrinsic ({log.meta.get('camera_extrinsic_source')}) and "
+                f"the poses ({log.meta.get('pose_source')}), or map with a model trained with a "
+                f"coarser grid (grid.cell_size_m, grid.min_points_per_cell)")
+        if tmap.coverage < LOW_COVERAGE:
+            warnings.warn(
+                f"{bag}: the map covers only {100 * tmap.coverage:.1f} % of its cells (under "
+                f"{100 * LOW_COVERAGE:.0f} %); the rest are unknown", UserWarning, stacklevel=2)
         res = float(resolution_m)
         origin = (float(tmap.x_m[0] - 0.5 * res), float(tmap.y_m[0] - 0.5 * res))
         info = {"frame_id": log.odometry.frame_id, "heading_rad": float(heading_rad),
@@ -363,9 +459,8 @@ def map_traversability_from_bag(bag: str | Path, model: str | Path | Traversabil
                       extra_layers=headings)
     write_s = time.perf_counter() - t0
     png = str(out / "map.png") if figure is not None else None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        mean_p = float(np.nanmean(p_unt)) if np.isfinite(p_unt).any() else float("nan")
+    # a covered cell exists (checked above): the mean is finite, so stdout JSON stays strict
+    mean_p = float(np.nanmean(p_unt))
     return {"png": png, "npz": str(out / "map.npz"), "bag": str(out / bag_name),
             "shape": [int(s) for s in p_unt.shape], "origin_xy_m": list(origin),
             "resolution_m": res, "coverage": float(tmap.coverage),

@@ -6,6 +6,11 @@ labelled as unsafe". Driven poses are taken every ``pose_spacing_m`` of travel a
 (estimated) odometry path; each press adds ``ahead_count`` poses from ``ahead_start_m`` ahead of
 the robot, ``ahead_spacing_m`` apart, at the robot's height and heading (the operator cannot tell
 the robot how far away the obstacle is, nor its shape).
+
+Without a joystick there are no presses; :func:`weak_untraversable` then names the weak
+labels a drive can still give (:data:`WEAK_LABEL_SOURCE`): patches away from the driven path
+whose GESTALT statistics exceed the heuristic's thresholds by a wide margin. They are weak
+(a heuristic's guess, not an operator's), so the model's provenance and a warning say so.
 """
 
 from __future__ import annotations
@@ -19,10 +24,20 @@ from terragp.errors import InputError
 from terragp.logs import PoseSeries
 from terragp.terrain.gravity import interpolate_poses
 
-__all__ = ["BUTTON", "DRIVEN", "LabelConfig", "LabelledPoses", "label_demonstration"]
+__all__ = ["BUTTON", "DRIVEN", "WEAK", "WEAK_LABEL_SOURCE", "WEAK_MARGIN", "LabelConfig",
+           "LabelledPoses", "label_demonstration", "weak_untraversable"]
 
 DRIVEN = 0
 BUTTON = 1
+#: ``source`` of a weakly labelled (heuristic) untraversable patch.
+WEAK = 2
+#: The weak-label source named in a model's provenance when the bag has no joystick.
+WEAK_LABEL_SOURCE = "gestalt_conservative"
+#: A weak untraversable patch exceeds a GESTALT threshold (slope 20 deg, roughness 0.05 m,
+#: step 0.25 m: :class:`terragp.terrain.classifiers.HeuristicGestalt`'s defaults) by this
+#: factor: slope >= 30 deg, roughness >= 7.5 cm or step >= 37.5 cm (conservative: patches
+#: near the thresholds get no label at all).
+WEAK_MARGIN = 1.5
 
 
 @dataclass(frozen=True)
@@ -144,3 +159,42 @@ def label_demonstration(odometry: PoseSeries, button_stamps_ns: np.ndarray,
         np.concatenate(unt)[order], np.concatenate(src)[order], np.concatenate(pidx)[order],
         np.concatenate(ahead_all)[order], skipped,
     )
+
+
+def weak_untraversable(gestalt: np.ndarray, centre_xy: np.ndarray, driven_xy: np.ndarray,
+                       clearance_m: float) -> np.ndarray:
+    """Which candidate patches are weakly labelled untraversable (:data:`WEAK_LABEL_SOURCE`).
+
+    A patch qualifies when one of its GESTALT statistics (slope, roughness, step) is at least
+    :data:`WEAK_MARGIN` times the heuristic's default threshold, and its centre is farther than
+    ``clearance_m`` from every driven pose (terrain the robot drove over is traversable by
+    definition, seed 000).
+
+    Parameters
+    ----------
+    gestalt : ndarray of shape (N, 3)
+        :func:`terragp.terrain.gestalt.gestalt_features` of the candidate patches.
+    centre_xy : ndarray of shape (N, 2)
+        Patch centres.
+    driven_xy : ndarray of shape (P, 2)
+        Driven poses.
+    clearance_m : float
+
+    Returns
+    -------
+    ndarray of shape (N,), bool
+    """
+    from scipy.spatial import cKDTree
+
+    from terragp.terrain.classifiers import HeuristicGestalt
+
+    G = np.asarray(gestalt, dtype=float)
+    if G.ndim != 2 or G.shape[1] != 3:
+        raise InputError(f"gestalt must be (N, 3), got {G.shape}")
+    score = G / HeuristicGestalt().thresholds()
+    steep = np.max(score, axis=1) >= WEAK_MARGIN
+    D = np.asarray(driven_xy, dtype=float).reshape(-1, 2)
+    if D.shape[0] == 0 or G.shape[0] == 0:
+        return steep
+    dist, _ = cKDTree(D).query(np.asarray(centre_xy, dtype=float).reshape(-1, 2))
+    return steep & (dist > clearance_m)
