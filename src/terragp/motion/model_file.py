@@ -92,7 +92,7 @@ def _unprefixed(prefix: str, arrays: Mapping[str, np.ndarray]) -> dict[str, np.n
 
 
 def save_motion_model(path: str | Path, classifier: Any, velocity: Mapping[str, Any], *,
-                      track_width_m: float, tau_mps: float, topics: Mapping[str, str],
+                      track_width_m: float, tau_mps: float, topics: Mapping[str, str | None],
                       training_seed: int, training: Sequence[Mapping[str, Any]] = (),
                       training_data_sha256: str | None = None, force: bool = False) -> Path:
     """Write a motion model file (layout in the module docstring).

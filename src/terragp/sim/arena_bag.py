@@ -23,8 +23,8 @@ import numpy as np
 
 from terragp._outdir import check_output_file
 from terragp.config import Config, as_config
-from terragp.sim.arena import ArenaConfig
 from terragp.logs import DemonstrationLog, DriveLog, PointCloudFrame
+from terragp.sim.arena import ArenaConfig
 from terragp.sim.arena_drive import DemonstrationConfig, simulate_demonstration
 
 __all__ = ["SIM_EPOCH_NS", "at_epoch", "simulate_demonstration_bag",

@@ -227,7 +227,8 @@ def _checked_clouds(clouds: CloudCollector, path: Path, cfg: Config) -> list[Poi
     if not clouds.frames:
         raise LogReadError(f"{path}: all {clouds.count} clouds on {tp.clouds} are empty")
     frames = clouds.frames
-    check_monotonic(np.array([c.stamp_ns for c in frames], dtype=np.int64), path, tp.clouds)
+    check_monotonic(np.array([c.stamp_ns for c in frames], dtype=np.int64), path,
+                    str(tp.clouds))
     cloud_frames = sorted({c.frame_id for c in frames})
     if len(cloud_frames) > 1:
         raise LogReadError(
@@ -290,7 +291,8 @@ def _extrinsic(tf: TfBuffer, frames: list[PointCloudFrame], cloud_frame: str, pa
                 f"config and give the extrinsic, or fix camera.base_frame / frames.base")
         return cfg.camera.extrinsic(), "config", frames, 0
     if chain.is_static:
-        return tf.lookup(chain, np.zeros(1, dtype=np.int64), 0)[0][0], f"{tp.tf_static}",             frames, 0
+        T0 = tf.lookup(chain, np.zeros(1, dtype=np.int64), 0)[0][0]
+        return T0, f"{tp.tf_static}", frames, 0
     stamps = np.array([c.stamp_ns for c in frames], dtype=np.int64)
     T, valid = tf.lookup(chain, stamps, round(cfg.timing.odometry_tolerance_s * 1e9))
     if not valid.all() and not cfg.timing.skip_clouds_without_odometry:
@@ -427,12 +429,15 @@ def write_demonstration_log(log: DemonstrationLog, path: str | Path, flavour: st
         hold = _JOY_RELEASE_NS if i + 1 == presses.size else min(
             _JOY_RELEASE_NS, int(presses[i + 1] - s) // 2)
         events += [(int(s), 1), (int(s) + max(hold, 1), 0)]
-    if tp.joy is not None:
-        w.topic(tp.joy, "sensor_msgs/msg/Joy")
-    for seq, (stamp, state) in enumerate(events if tp.joy is not None else []):
+    joy_topic = tp.joy
+    if joy_topic is None:  # a demonstration without a joystick: no presses recorded
+        events = []
+    else:
+        w.topic(joy_topic, "sensor_msgs/msg/Joy")
+    for seq, (stamp, state) in enumerate(events):
         buttons = np.zeros(n_buttons, dtype=np.int32)
         buttons[cfg.joy.button] = state
-        w.add(tp.joy, stamp, joy_cls(header=header_msg(ts, stamp, "joy", seq),
+        w.add(str(joy_topic), stamp, joy_cls(header=header_msg(ts, stamp, "joy", seq),
                                      axes=np.zeros(8, dtype=np.float32), buttons=buttons))
     frames = sorted({c.frame_id for c in log.clouds})
     if len(frames) == 1 and frames[0] != cfg.base_frame and tp.tf_static is not None:
