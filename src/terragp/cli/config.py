@@ -6,18 +6,23 @@ import argparse
 
 from terragp.cli._args import float_in, int_in
 
-__all__ = ["register", "cmd_dump", "add_bag_config_arguments", "config_from_args",
+__all__ = ["register", "cmd_dump", "add_bag_config_arguments", "config_from_args", "NULL_TOPIC",
            "config_keys_given", "DEMONSTRATION_FLAGS", "DRIVE_FLAGS"]
 
 _BUTTON = (0, 255)
 _TOLERANCE_S = (0.0, 10.0)
 
+#: A topic flag's value that means "absent" (``null`` in the config file).
+NULL_TOPIC = "null"
+
 # flag -> (dotted config key, type, help); shared by every command that reads a bag
 _BAG_FLAGS = (
     ("--clouds-topic", "topics.clouds", str, "sensor_msgs/PointCloud2 topic"),
-    ("--odom-topic", "topics.odometry", str, "nav_msgs/Odometry topic"),
+    ("--odom-topic", "topics.odometry", str,
+     "nav_msgs/Odometry topic ('null': poses from the tf tree)"),
     ("--imu-topic", "topics.imu", str, "sensor_msgs/Imu topic"),
-    ("--joy-topic", "topics.joy", str, "sensor_msgs/Joy topic"),
+    ("--joy-topic", "topics.joy", str,
+     "sensor_msgs/Joy topic ('null': no joystick, weak untraversable labels)"),
     ("--cmd-topic", "topics.cmd", str, "geometry_msgs/Twist or TwistStamped topic"),
     ("--joy-button", "joy.button", int_in(*_BUTTON),
      f"index of the 'untraversable' joystick button, {_BUTTON[0]} to {_BUTTON[1]}"),
@@ -35,7 +40,8 @@ DRIVE_FLAGS = ("--odom-topic", "--imu-topic", "--cmd-topic")
 
 def add_bag_config_arguments(parser: argparse.ArgumentParser,
                              flags: tuple[str, ...] | None = None) -> None:
-    """Add ``--config FILE`` and the topic/button/tolerance flags that override it.
+    """Add ``--config FILE`` and the topic/button/tolerance flags that override it (a topic
+    flag's value ``null`` means absent, as ``null`` in the file).
 
     ``flags`` picks the override flags the command uses (:data:`DEMONSTRATION_FLAGS`,
     :data:`DRIVE_FLAGS`; ``None``: all). Use with :func:`config_from_args` in a command that
@@ -63,7 +69,14 @@ def config_from_args(args: argparse.Namespace):
     cfg = load_config(getattr(args, "config", None))
     overrides = {key: getattr(args, f"cfg__{key.replace('.', '__')}", None)
                  for _, key, _, _ in _BAG_FLAGS}
-    return override_config(cfg, overrides)
+    nulls = [k for k, v in overrides.items() if v == NULL_TOPIC and k.startswith("topics.")]
+    cfg = override_config(cfg, {k: v for k, v in overrides.items() if k not in nulls})
+    if nulls:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, topics=dataclasses.replace(
+            cfg.topics, **{k.partition(".")[2]: None for k in nulls}))
+    return cfg
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

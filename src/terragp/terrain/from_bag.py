@@ -237,6 +237,7 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
         labels_info: dict[str, Any] = {"untraversable_labels": "joystick presses"}
         if not joystick and len(ps):
             ps, labels_info = _with_weak_labels(log, ps, cfg)
+        if labels_info.get("weak_untraversable"):
             warnings.warn(
                 f"{bag}: no joystick (topics.joy: null), so the model's "
                 f"{labels_info['weak_untraversable']} untraversable examples are weak labels "
