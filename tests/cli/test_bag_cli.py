@@ -34,8 +34,12 @@ def test_bag_inspect(tmp_path, capsys):
     assert "terragp would use:" in out
     assert "[missing] /cmd_vel not in bag" in out
     # a missing role shows "-" in the would-use column and its candidates after the status
+    cmd = next(line for line in out.splitlines() if line.strip().startswith("cmd"))
+    assert cmd.split()[1] == "-" and "[missing] /cmd_vel not in bag; this bag has no topic " \
+        "of type geometry_msgs/Twist or geometry_msgs/TwistStamped" in cmd
+    # issue 11: the robot's odometry (/odom) is never proposed as ground truth
     gt = next(line for line in out.splitlines() if line.strip().startswith("ground_truth"))
-    assert gt.split()[1] == "-" and "[missing] (candidates: /odom):" in gt
+    assert gt.split()[1] == "-" and "[not used]" in gt and "/odom" not in gt
 
 
 def test_bag_inspect_json_with_config(tmp_path, capsys):
