@@ -124,7 +124,8 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
         if tp.imu is not None:
             conns += topic_connections(reader, path, tp.imu, IMU_TYPES, "IMU", "topics.imu",
                                        absent="or set topics.imu: null if the robot has no IMU")
-        gt_topic = tp.ground_truth if tp.ground_truth is not None and any(
+        # the robot's own odometry is no ground truth (and one topic has one handler)
+        gt_topic = tp.ground_truth if tp.ground_truth not in (None, tp.odometry) and any(
             c.topic == tp.ground_truth for c in reader.connections) else None
         if gt_topic is not None:
             conns += topic_connections(reader, path, gt_topic, ODOMETRY_TYPES, "ground truth",
@@ -381,7 +382,9 @@ def write_demonstration_log(log: DemonstrationLog, path: str | Path, flavour: st
     ``sensor_msgs/Imu`` (covariances all zero = unknown; ``orientation_covariance[0] = -1`` when
     the log has no orientation), each button press as a ``sensor_msgs/Joy`` message with button
     ``config.joy.button`` pressed, then released 0.1 s later, and the camera extrinsic as a
-    static transform ``camera.base_frame -> cloud frame`` on ``topics.tf_static``. ``log.meta``
+    static transform ``base frame -> cloud frame`` on ``topics.tf_static``. A ``null`` topic is
+    not written; with ``topics.odometry: null`` the poses go to ``topics.tf`` as dynamic
+    transforms ``odom -> base_link`` (a bag with tf and no odometry). ``log.meta``
     travels as JSON on :data:`META_TOPIC` (``std_msgs/String``), which the reader merges back
     into ``meta`` (a simulator's settings survive the trip).
 
