@@ -216,3 +216,25 @@ def test_inspect_reports_tf_pose_and_extrinsic_sources(tmp_path):
     assert {t.topic: round(t.rate_hz or 0, 6) for t in full.topics}["/tf"] == 10.0
     text = full.format()
     assert "poses:         tf odom -> base_footprint -> base_link (dynamic)" in text
+
+
+def test_drive_pose_from_tf_matches_odometry(tmp_path):
+    from terragp.io import read_drive_log, write_drive_log
+    from terragp.sim.arena_bag import at_epoch
+    from terragp.sim.drives import simulate_test_drive
+
+    log = at_epoch(simulate_test_drive(9, ("asphalt", "grass"), random_state=0))
+    no_odom = Config(topics=TopicsConfig(odometry=None))
+    a = read_drive_log(write_drive_log(log, tmp_path / "tf", config=no_odom), no_odom)
+    b = read_drive_log(write_drive_log(log, tmp_path / "odom"))
+    assert a.meta["pose_source"] == "tf odom -> base_link (its own samples)"
+    assert b.meta["pose_source"] == "odometry /odom"
+    np.testing.assert_array_equal(a.pose.stamp_ns, b.pose.stamp_ns)
+    np.testing.assert_allclose(a.pose.position, b.pose.position, atol=1e-12)
+    assert b.commands.stamp_ns[0] >= 1_704_067_200 * SEC  # 2024, not 1970
+    no_tf = Config(topics=TopicsConfig(odometry=None, tf=None))
+    with pytest.raises(LogReadError, match=r"topics.odometry is null and topics.tf is null too, "
+                       r"but training a motion model needs the measured poses"):
+        read_drive_log(tmp_path / "tf", no_tf)
+    # a drive to predict needs no pose: the placeholder at the origin
+    assert read_drive_log(tmp_path / "tf", no_tf, require_odometry=False).pose.stamp_ns.size == 1

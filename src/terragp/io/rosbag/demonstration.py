@@ -34,7 +34,7 @@ from terragp.io.rosbag.reader import (
     resolve_bag_path,
     topic_connections,
 )
-from terragp.io.rosbag.tf import TfBuffer
+from terragp.io.rosbag.tf import TfBuffer, tf_poses
 from terragp.io.rosbag.topics import CLOUD_TYPES, IMU_TYPES, JOY_TYPES, ODOMETRY_TYPES, TF_TYPES
 from terragp.io.rosbag.typestore import grid_map_typestore, with_tf_types
 from terragp.io.rosbag.writer import (
@@ -148,7 +148,8 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
     if tp.odometry is not None:
         poses, pose_source = odom.series(path, tp.odometry), f"odometry {tp.odometry}"
     else:
-        poses, pose_source = _tf_poses(tf, frames, path, cfg)
+        poses, pose_source = tf_poses(tf, path, cfg,
+                                      np.array([c.stamp_ns for c in frames], dtype=np.int64))
     frames, dropped = _check_clouds_have_odometry(frames, poses, path, cfg,
                                                   tp.odometry is not None)
     extrinsic, source, frames, dropped_tf = _extrinsic(tf, frames, cloud_frame, path, cfg)
@@ -237,37 +238,6 @@ def _checked_clouds(clouds: CloudCollector, path: Path, cfg: Config) -> list[Poi
             f"terragp needs one camera frame per topic"
         )
     return frames
-
-
-def _tf_poses(tf: TfBuffer, frames: list[PointCloudFrame], path: Path,
-              cfg: Config) -> tuple[PoseSeries, str]:
-    """``T_odom_base`` from the tf tree at the cloud stamps and the chain's own samples."""
-    from scipy.spatial.transform import Rotation
-
-    odom, base = cfg.frames.odom, cfg.frames.base
-    chain = tf.chain(odom, base)
-    if chain is None:
-        raise LogReadError(
-            f"{path}: topics.odometry is null, so the poses come from the tf tree, but it has "
-            f"no chain from frames.odom {odom!r} to frames.base {base!r} (transforms in this "
-            f"bag: {tf.describe_edges()}); set frames.odom and frames.base to frames of this "
-            f"tree, or topics.odometry to a nav_msgs/Odometry topic")
-    cloud_stamps = np.array([c.stamp_ns for c in frames], dtype=np.int64)
-    stamps = np.unique(np.concatenate([cloud_stamps, tf.stamps(chain)]))
-    tol = round(cfg.timing.odometry_tolerance_s * 1e9)
-    T, valid = tf.lookup(chain, stamps, tol)
-    if not valid.any():
-        raise LogReadError(
-            f"{path}: no cloud lies within timing.odometry_tolerance_s = "
-            f"{cfg.timing.odometry_tolerance_s} s of the tf chain {chain.describe()} (clouds "
-            f"{cloud_stamps[0] / 1e9:.3f}-{cloud_stamps[-1] / 1e9:.3f} s); check that clouds "
-            f"and tf share a clock, or set timing.use_header_stamps: false")
-    T, stamps = T[valid], stamps[valid]
-    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
-    poses = PoseSeries(stamp_ns=stamps, position=T[:, :3, 3].copy(), orientation=q,
-                       frame_id=odom, child_frame_id=base)
-    kind = "static" if chain.is_static else "interpolated at the cloud stamps"
-    return poses, f"tf {chain.describe()} ({kind})"
 
 
 #: A dynamic extrinsic that moves less than this (m, rad) over the bag is one transform.

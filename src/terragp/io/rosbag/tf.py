@@ -16,14 +16,17 @@ from __future__ import annotations
 
 from collections import defaultdict, deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from terragp.config import Config
+from terragp.errors import LogReadError
 from terragp.io.rosbag.reader import message_stamp, strip_frame
+from terragp.logs import PoseSeries
 
-__all__ = ["TfBuffer", "TfChain"]
+__all__ = ["TfBuffer", "TfChain", "tf_poses"]
 
 
 @dataclass(frozen=True)
@@ -206,3 +209,45 @@ class TfBuffer:
                 valid &= ok
             T = T @ (_inverse(np.asarray(m)) if inv else m)
         return T, valid
+
+
+def tf_poses(tf: TfBuffer, path: Path, cfg: Config,
+             at_ns: np.ndarray | None = None) -> tuple[PoseSeries, str]:
+    """``T_odom_base`` (``frames.odom`` -> ``frames.base``) from the tf tree, at the chain's own
+    samples and at ``at_ns`` (the cloud stamps), within ``timing.odometry_tolerance_s`` of the
+    recorded transforms; and a description of the source for ``meta["pose_source"]``.
+
+    Raises
+    ------
+    LogReadError
+        No chain between the two frames (the message lists the tree), or no stamp within the
+        tolerance of it.
+    """
+    from scipy.spatial.transform import Rotation
+
+    odom, base = cfg.frames.odom, cfg.frames.base
+    chain = tf.chain(odom, base)
+    if chain is None:
+        raise LogReadError(
+            f"{path}: topics.odometry is null, so the poses come from the tf tree, but it has "
+            f"no chain from frames.odom {odom!r} to frames.base {base!r} (transforms in this "
+            f"bag: {tf.describe_edges()}); set frames.odom and frames.base to frames of this "
+            f"tree, or topics.odometry to a nav_msgs/Odometry topic")
+    at = np.zeros(0, dtype=np.int64) if at_ns is None else np.asarray(at_ns, dtype=np.int64)
+    stamps = np.unique(np.concatenate([at, tf.stamps(chain)]))
+    T, valid = tf.lookup(chain, stamps, round(cfg.timing.odometry_tolerance_s * 1e9))
+    if not valid.any():
+        span = (f"clouds {at[0] / 1e9:.3f}-{at[-1] / 1e9:.3f} s" if at.size
+                else "no stamps")
+        raise LogReadError(
+            f"{path}: no stamp lies within timing.odometry_tolerance_s = "
+            f"{cfg.timing.odometry_tolerance_s} s of the tf chain {chain.describe()} ({span}); "
+            f"check that the sensors and tf share a clock, or set timing.use_header_stamps: "
+            f"false")
+    T, stamps = T[valid], stamps[valid]
+    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
+    poses = PoseSeries(stamp_ns=stamps, position=T[:, :3, 3].copy(), orientation=q,
+                       frame_id=odom, child_frame_id=base)
+    kind = ("static" if chain.is_static else
+            "interpolated at the cloud stamps" if at.size else "its own samples")
+    return poses, f"tf {chain.describe()} ({kind})"
