@@ -11,12 +11,12 @@ series of :mod:`terragp.logs`:
 * :class:`CloudCollector`: ``sensor_msgs/PointCloud2`` -> :class:`~terragp.logs.PointCloudFrame`;
 * :class:`CommandCollector`: ``geometry_msgs/Twist`` or ``TwistStamped`` ->
   :class:`~terragp.logs.CommandSeries`;
-* :class:`TfCollector`: ``tf2_msgs/TFMessage`` -> static transform lookups.
+
+Transforms (``/tf``, ``/tf_static``) are collected by :class:`terragp.io.rosbag.tf.TfBuffer`.
 """
 
 from __future__ import annotations
 
-from collections import defaultdict, deque
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,6 @@ __all__ = [
     "JoyCollector",
     "CloudCollector",
     "CommandCollector",
-    "TfCollector",
 ]
 
 
@@ -264,38 +263,3 @@ class CommandCollector:
         if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
             raise LogReadError(f"{bag}: commands on {topic} hold NaN or infinite values")
         return CommandSeries(stamp_ns=stamps, linear_x=v, angular_z=w)
-
-
-class TfCollector:
-    """Static transforms as edges ``(parent, child) -> T_parent_child`` (4x4)."""
-
-    def __init__(self) -> None:
-        self.edges: dict[tuple[str, str], np.ndarray] = {}
-
-    def __call__(self, msg: Any, t_ns: int) -> None:
-        from scipy.spatial.transform import Rotation
-
-        for tr in msg.transforms:
-            t, q = tr.transform.translation, tr.transform.rotation
-            m = np.eye(4)
-            m[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-            m[:3, 3] = (t.x, t.y, t.z)
-            self.edges[(strip_frame(tr.header.frame_id), strip_frame(tr.child_frame_id))] = m
-
-    def lookup(self, parent: str, child: str) -> np.ndarray | None:
-        """``T_parent_child`` through the static tree (either edge direction), or ``None``."""
-        graph: dict[str, list[tuple[str, np.ndarray]]] = defaultdict(list)
-        for (a, b), m in self.edges.items():
-            graph[a].append((b, m))
-            graph[b].append((a, np.linalg.inv(m)))
-        todo = deque([(parent, np.eye(4))])
-        seen = {parent}
-        while todo:
-            frame, t = todo.popleft()
-            if frame == child:
-                return t
-            for nxt, m in graph[frame]:
-                if nxt not in seen:
-                    seen.add(nxt)
-                    todo.append((nxt, t @ m))
-        return None
