@@ -10,7 +10,9 @@ Modules, by job:
   paths, PointCloud2);
 * :mod:`~terragp.io.rosbag.reader`: open a bag, find a role's topic, walk its messages, stamps;
 * :mod:`~terragp.io.rosbag.decode`: one collector per message type (odometry, IMU, joystick,
-  clouds, commands, static transforms);
+  clouds, commands);
+* :mod:`~terragp.io.rosbag.tf`: the tf tree (``/tf`` and ``/tf_static``, ROS 1 and ROS 2
+  types), chained and interpolated: poses without odometry, extrinsics of any sensor frame;
 * :mod:`~terragp.io.rosbag.writer`: the flavour and target checks and the all-or-nothing writer;
 * :mod:`~terragp.io.rosbag.demonstration`, :mod:`~terragp.io.rosbag.drive`: the two log kinds,
   read and written; :mod:`~terragp.io.rosbag.maps`: traversability maps (OccupancyGrid and
