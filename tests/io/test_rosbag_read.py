@@ -352,6 +352,15 @@ def test_inspect_quick_uses_the_index(demo_bag):
     assert [(t.topic, t.count) for t in quick.topics] == [(t.topic, t.count) for t in full.topics]
     assert (quick.start_ns, quick.end_ns) == (full.start_ns, full.end_ns)
     by_topic = {t.topic: t for t in quick.topics}
-    assert by_topic["/odom"].rate_hz == pytest.approx(20.0)  # odometry spans the whole bag
-    assert by_topic["/odom"].first_ns is None
+    # issue 11: one rate per topic, never two figures in the two modes. A ROS 1 index holds
+    # every message's time: the quick report equals the full one; a ROS 2 index holds counts
+    # only: no per-topic times, so no rate (it used to be count / bag duration)
+    if str(demo_bag).endswith(".bag"):
+        assert [(t.topic, t.first_ns, t.last_ns, t.rate_hz) for t in quick.topics] == \
+            [(t.topic, t.first_ns, t.last_ns, t.rate_hz) for t in full.topics]
+        assert by_topic["/odom"].rate_hz == pytest.approx(20.0)
+    else:
+        assert all(t.rate_hz is None and t.first_ns is None for t in quick.topics)
+        assert {t.topic: t.rate_hz for t in full.topics}["/odom"] == pytest.approx(20.0)
+        assert "run without --quick" in quick.format()
     assert [r.status for r in quick.roles] == [r.status for r in full.roles]

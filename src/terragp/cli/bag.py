@@ -20,14 +20,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     insp = sub.add_parser(
         "inspect", help="topics, types, counts, rates, time span, and terragp's use of each",
         description="List a bag's topics (type, message count, rate) and time span, and say which "
-        "topic terragp would read for clouds, odometry, joystick, IMU and commands with the given "
-        "config (defaults: `terragp config dump`).")
+        "topic terragp would read for clouds, odometry, joystick, IMU, commands and tf with the "
+        "given config (defaults: `terragp config dump`; a topic flag's value 'null' means "
+        "absent), where the poses come from (odometry or the tf chain frames.odom -> "
+        "frames.base) and where the cloud-to-base extrinsic comes from (tf, config or default).")
     insp.add_argument("bag", metavar="BAG", help="a ROS 1 .bag file or a ROS 2 bag folder")
     add_bag_config_arguments(insp)
     insp.add_argument("--json", action="store_true",
                       help="print the report as JSON (NaN and inf as null)")
     insp.add_argument("--quick", action="store_true",
-                      help="read the bag's index only (fast on large bags; approximate rates)")
+                      help="read the bag's index only (fast on large bags): ROS 1 bags give the "
+                      "same counts and rates, ROS 2 bags counts only (no rates)")
     insp.set_defaults(func=cmd_inspect)
     bag.set_defaults(func=lambda args: (bag.print_help(), 2)[1])
 
