@@ -173,9 +173,23 @@ def test_recommendation_never_reads_the_ground_truth():
     ps = _synthetic()
     cv = cross_validate(ps, CFG, random_state=0, show_progress=False)
     best, scores = recommend_method(cv["per_method"])
-    assert best in CFG.methods
-    assert scores[best]["validation_log_loss"] == min(
-        s["validation_log_loss"] for s in scores.values())
+    assert best in CFG.methods and best.endswith("_robust")  # noise-aware candidates only
+    cand = [m for m in scores if scores[m]["candidate"]]
+    assert sorted(cand) == sorted(m for m in CFG.methods if m.endswith("_robust"))
+    assert scores[best]["validation_label_log_loss"] == min(
+        scores[m]["validation_label_log_loss"] for m in cand)
+    # without a noise-aware method every method is a candidate
+    paper = {m: r for m, r in cv["per_method"].items() if not m.endswith("_robust")}
+    best_p, scores_p = recommend_method(paper)
+    assert all(v["candidate"] for v in scores_p.values())
+    assert scores_p[best_p]["validation_label_log_loss"] == min(
+        v["validation_log_loss"] for v in scores_p.values())
+    # a robust method's label probability is eps/2 + (1 - eps) p
+    m = cand[0]
+    y, p = np.asarray(cv["per_method"][m]["y"]), np.asarray(cv["per_method"][m]["p"])
+    q = np.clip(0.05 + 0.9 * p, 1e-6, 1 - 1e-6)
+    np.testing.assert_allclose(scores[m]["validation_label_log_loss"],
+                               -np.mean(y * np.log(q) + (1 - y) * np.log(1 - q)))
     # permute the ground truth (and flip it): the protocol's predictions and the choice stay
     rng = np.random.default_rng(5)
     for gt in (rng.permutation(ps.gt_untraversable), 1 - ps.gt_untraversable):

@@ -45,7 +45,6 @@ __all__ = [
     "ground_truth_map",
     "label_evidence",
     "map_scores",
-    "noisy_label_log_loss",
     "recommend_method",
     "rigid_alignment_2d",
 ]
@@ -53,9 +52,11 @@ __all__ = [
 #: How :func:`ground_truth_map` places the map's cells in the world.
 FRAMES = ("odom", "rigid", "world")
 #: What :func:`recommend_method` minimises.
-RECOMMEND_CRITERION = ("pooled out-of-fold log loss of the protocol's test folds against the "
-                       "demonstration labels (every labelled patch predicted once by a model "
-                       "that did not see it; the ground truth is never read)")
+RECOMMEND_CRITERION = ("among the methods whose likelihood knows labels can be wrong (the "
+                       "*_robust GPCs; all methods when none was run), the lowest pooled "
+                       "out-of-fold log loss of the method's own probability of the label "
+                       "(epsilon/2 + (1 - epsilon) p) against the demonstration labels; the "
+                       "ground truth is never read")
 
 
 def rigid_alignment_2d(src: np.ndarray, dst: np.ndarray,
@@ -324,44 +325,19 @@ def _binary_log_loss(y: np.ndarray, p: np.ndarray, eps: float = 1e-6) -> float:
     return float(-np.mean(y * np.log(p) + (1.0 - y) * np.log1p(-p)))
 
 
-def noisy_label_log_loss(y: np.ndarray, p: np.ndarray, eps: float = 1e-6,
-                         max_flip: float = 0.99) -> tuple[float, float]:
-    """Log loss of predictions against labels some of whose "untraversable" are wrong.
+def recommend_method(per_method: dict, epsilon: dict[str, float] | None = None
+                     ) -> tuple[str, dict]:
+    """The method to draw the map with, chosen on the protocol's out-of-fold predictions.
 
-    The demonstration's untraversable labels are the poses ahead of a button press, and many of
-    them are truly traversable; its traversable labels (driven poses) are nearly always right.
-    With ``rho`` the probability that a truly traversable patch is labelled untraversable (a
-    one-sided, class-conditional noise model), a prediction ``p`` of the terrain implies the
-    label probability ``P(label 1) = p + rho (1 - p)``, ``P(label 0) = (1 - rho)(1 - p)``.
-    ``rho`` is fitted to the labels by maximum likelihood (bounded 1-D search) and the loss is
-    the mean negative log-likelihood there: a method that calls a mislabelled patch traversable
-    is no longer charged ``-log(eps)`` for being right.
-
-    Returns
-    -------
-    loss : float
-    rho : float
-        The fitted flip probability.
-    """
-    from scipy.optimize import minimize_scalar
-
-    pc = np.clip(np.asarray(p, dtype=float), eps, 1.0 - eps)
-    yy = np.asarray(y, dtype=float)
-
-    def nll(rho: float) -> float:
-        return float(-np.mean(yy * np.log(pc + rho * (1.0 - pc))
-                              + (1.0 - yy) * (np.log1p(-rho) + np.log1p(-pc))))
-
-    res = minimize_scalar(nll, bounds=(0.0, max_flip), method="bounded",
-                          options={"xatol": 1e-6})
-    rho = float(res.x)
-    if nll(0.0) <= nll(rho):  # the bound's end, which the bounded search never evaluates
-        rho = 0.0
-    return nll(rho), rho
-
-
-def recommend_method(per_method: dict) -> tuple[str, dict]:
-    """The method with the lowest pooled out-of-fold log loss on the labelled patches.
+    Only a method whose likelihood knows that labels can be wrong (the ``*_robust`` GPCs, an
+    epsilon-contaminated logistic) outputs a probability of the *terrain*; every other method is
+    fitted to the demonstration's labels and outputs a probability of the *label*, and about
+    half of the untraversable labels (the poses ahead of a button press) are traversable
+    terrain. A planner needs the first. So the candidates are the noise-aware methods that were
+    run (all methods when none was), and the recommended one has the lowest pooled out-of-fold
+    log loss of its own probability of the label: ``q = epsilon / 2 + (1 - epsilon) p`` for a
+    noise-aware method (``epsilon`` its label-noise share), ``q = p`` otherwise. The ground truth
+    is never read.
 
     Parameters
     ----------
@@ -369,23 +345,33 @@ def recommend_method(per_method: dict) -> tuple[str, dict]:
         :func:`terragp.evaluation.traversability_protocol.cross_validate`'s ``per_method``:
         each method's pooled test-fold labels ``y`` and predictions ``p`` (demonstration labels
         only).
+    epsilon : dict, optional
+        ``method -> epsilon`` of the noise-aware methods (default
+        :data:`terragp.terrain.classifiers.DEFAULT_ROBUST_EPSILON` for every ``*_robust``).
 
     Returns
     -------
     method : str
     scores : dict
-        ``method -> {"validation_log_loss", "validation_roc_auc"}`` (pooled test folds).
+        ``method -> {"validation_log_loss", "validation_label_log_loss", "validation_roc_auc",
+        "candidate"}`` (pooled test folds; ``validation_label_log_loss`` is the criterion).
     """
+    from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON
+
     if not per_method:
         raise InputError("no method to recommend from")
+    eps = {m: float((epsilon or {}).get(m, DEFAULT_ROBUST_EPSILON))
+           for m in per_method if m.endswith("_robust")}
+    candidates = set(eps) or set(per_method)
     scores = {}
     for m, r in per_method.items():
         y, p = np.asarray(r["y"]), np.asarray(r["p"], dtype=float)
         auc = float(roc_auc_score(y, p)) if 0 < y.sum() < y.size else float("nan")
-        nl, rho = noisy_label_log_loss(y, p)
-        scores[m] = {"validation_log_loss": _binary_log_loss(y, p), "validation_roc_auc": auc,
-                     "validation_noisy_label_log_loss": nl, "validation_label_flip": rho}
-    best = min(scores, key=lambda m: (scores[m]["validation_log_loss"], m))
+        q = eps[m] / 2.0 + (1.0 - eps[m]) * p if m in eps else p
+        scores[m] = {"validation_log_loss": _binary_log_loss(y, p),
+                     "validation_label_log_loss": _binary_log_loss(y, q),
+                     "validation_roc_auc": auc, "candidate": m in candidates}
+    best = min(candidates, key=lambda m: (scores[m]["validation_label_log_loss"], m))
     return best, scores
 
 

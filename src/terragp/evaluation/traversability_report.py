@@ -208,17 +208,22 @@ def _map_section(L: list[str], mp: dict, figs: dict) -> None:
     L.append("## Traversability map\n")
     pm = mp.get("per_method", {mp["method"]: mp})
     L.append(f"Every method is trained on {mp['n_train']} patches of the whole set (its "
-             "hyperparameters: the median over the protocol's folds) and maps the arena. "
+             "hyperparameters: the median over the protocol's folds; a GPC on more patches "
+             "than its inducing inputs is the sparse FITC-Laplace GPC of the same prior) and "
+             f"maps the arena ({mp.get('patches', 'all clouds at once')}). "
              f"Recommended: **`{mp['method']}`**, by {mp.get('recommended_by', 'n/a')}.\n")
     scored = "roc_auc_vs_ground_truth" in mp
     if scored:
-        L.append("| method | validation log loss | validation ROC AUC | map ROC AUC vs GT | "
+        L.append("| method | validation log loss of the label probability (criterion; * "
+                 "candidate) | validation ROC AUC | map ROC AUC vs GT | "
                  "AP vs GT | Brier vs GT | median p at untraversable | median p at traversable "
                  "| coverage | map s |")
         L.append("|---|---|---|---|---|---|---|---|---|---|")
         for m, r in pm.items():
             star = " (recommended)" if m == mp["method"] else ""
-            L.append(f"| `{m}`{star} | {_fmt(r.get('validation_log_loss'))} | "
+            crit = r.get("validation_label_log_loss", r.get("validation_log_loss"))
+            cand = " *" if r.get("candidate") else ""
+            L.append(f"| `{m}`{star} | {_fmt(crit)}{cand} | "
                      f"{_fmt(r.get('validation_roc_auc'))} | "
                      f"{_fmt(r['roc_auc_vs_ground_truth'])} | "
                      f"{_fmt(r['average_precision_vs_ground_truth'])} | "

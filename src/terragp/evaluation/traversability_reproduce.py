@@ -56,7 +56,7 @@ from terragp.evaluation.traversability_protocol import (
 from terragp.evaluation.traversability_report import write_report
 from terragp.logs import DemonstrationLog
 from terragp.sim import Arena, arena_from_log, simulate_demonstration
-from terragp.terrain.classifiers import REPRESENTATION
+from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON, REPRESENTATION
 from terragp.terrain.logfile import load_demonstration
 from terragp.terrain.maps import (
     MAP_CHUNK_CELLS,
@@ -304,7 +304,9 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
     method is chosen on the protocol's out-of-fold predictions alone
     (:func:`~terragp.evaluation.traversability_mapscore.recommend_method`)."""
     methods = [m for m in config.methods if m in agg]
-    best, validation = recommend_method({m: cv["per_method"][m] for m in methods})
+    eps = {m: float(median_hyperparameters(agg[m]["params_per_fold"]).get(
+        "epsilon", DEFAULT_ROBUST_EPSILON)) for m in methods if m.endswith("_robust")}
+    best, validation = recommend_method({m: cv["per_method"][m] for m in methods}, eps)
     h = arena.half_extent_m if arena is not None else None
     extent = (-h, h, -h, h) if h else None
     scored = arena is not None and log.ground_truth is not None
