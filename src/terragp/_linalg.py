@@ -27,6 +27,9 @@ __all__ = [
     "cholesky",
     "cho_solve",
     "cho_inverse",
+    "cholesky_append",
+    "assemble_lower",
+    "mirror_lower",
     "solve_lower",
     "solve_upper",
     "logdet_from_cholesky",
@@ -198,16 +201,88 @@ def cho_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     return solve_upper(L, solve_lower(L, B))
 
 
-def cho_inverse(L: np.ndarray) -> np.ndarray:
-    """``(L L^T)^{-1}`` from its lower factor (LAPACK ``dpotri``), for trace terms only."""
+def cho_inverse(L: np.ndarray, *, overwrite: bool = False) -> np.ndarray:
+    """``(L L^T)^{-1}`` from its lower factor (LAPACK ``dpotri``), for trace terms only.
+
+    ``dpotri`` costs ``2 n^3 / 3`` flops, two Cholesky-equivalents. The lower triangle it
+    returns is mirrored in place, block by block, without an ``n x n`` temporary.
+
+    Parameters
+    ----------
+    L : ndarray (N, N)
+        Lower Cholesky factor.
+    overwrite : bool
+        Let LAPACK overwrite ``L`` when it is Fortran-ordered (``L`` is garbage afterwards).
+
+    Returns
+    -------
+    ndarray (N, N)
+        The symmetric inverse, Fortran-ordered.
+    """
     Lf = np.asfortranarray(L)
-    inv, info = lapack.dpotri(Lf, lower=1)
+    inv, info = lapack.dpotri(Lf, lower=1, overwrite_c=int(overwrite and Lf is L))
     if info != 0:  # pragma: no cover
         raise NotPositiveDefiniteError(f"dpotri failed with info={info}")
-    # dpotri fills only the lower triangle: mirror it.
-    inv = np.tril(inv)
-    inv += np.tril(inv, -1).T
+    mirror_lower(inv)
     return inv
+
+
+def mirror_lower(A: np.ndarray, block: int = 256) -> np.ndarray:
+    """Copy the lower triangle of the square ``A`` onto its upper one, in place; returns ``A``.
+
+    Works block column by block column (a ``block x N`` temporary at most).
+    """
+    n = A.shape[0]
+    for j0 in range(0, n, block):
+        j1 = min(j0 + block, n)
+        d = A[j0:j1, j0:j1]
+        d[...] = np.tril(d) + np.tril(d, -1).T
+        A[j0:j1, j1:] = A[j1:, j0:j1].T
+    return A
+
+
+def cholesky_append(L11: np.ndarray, A21: np.ndarray, A22: np.ndarray, *,
+                    what: str = "matrix") -> tuple[np.ndarray, np.ndarray, float]:
+    """The new blocks of the Cholesky factor of ``[[A11, A21^T], [A21, A22]]`` given
+    ``L11 L11^T = A11``: the block (rank-k) extension, ``O(n^2 k)``.
+
+    ``L21 = A21 L11^-T`` (one triangular solve with k right-hand sides) and
+    ``L22 L22^T = A22 - L21 L21^T`` (a k x k Cholesky), so that
+    ``[[L11, 0], [L21, L22]]`` is the factor of the whole matrix (Golub & Van Loan, sec. 4.2).
+
+    Parameters
+    ----------
+    L11 : ndarray (N, N)
+        Lower factor of the leading block.
+    A21 : ndarray (K, N)
+        New rows of the matrix, left of the diagonal block.
+    A22 : ndarray (K, K)
+        New diagonal block.
+    what : str
+        Name of the matrix in warnings and errors.
+
+    Returns
+    -------
+    L21 : ndarray (K, N)
+    L22 : ndarray (K, K)
+        Lower triangular.
+    jitter : float
+        Jitter added to the Schur complement ``A22 - L21 L21^T`` (see :func:`cholesky`).
+    """
+    L21 = solve_lower(L11, A21.T).T  # L11 L21^T = A21^T
+    S = A22 - L21 @ L21.T
+    L22, jitter = cholesky(S, overwrite=True, what=f"{what} (new block)")
+    return L21, L22, jitter
+
+
+def assemble_lower(L11: np.ndarray, L21: np.ndarray, L22: np.ndarray) -> np.ndarray:
+    """``[[L11, 0], [L21, L22]]`` as one Fortran-ordered array (one copy of ``L11``)."""
+    n, k = L11.shape[0], L22.shape[0]
+    L = np.zeros((n + k, n + k), order="F")
+    L[:n, :n] = L11
+    L[n:, :n] = L21
+    L[n:, n:] = L22
+    return L
 
 
 def logdet_from_cholesky(L: np.ndarray) -> float:

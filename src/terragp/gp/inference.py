@@ -24,12 +24,21 @@ from scipy.special import logsumexp, softmax
 from terragp._linalg import batched_cholesky, cho_inverse, cho_solve, cholesky, solve_lower
 from terragp._rng import RNGLike, as_generator
 from terragp.errors import ConvergenceWarning
+from terragp.gp._exact_inference import (
+    ExactPosterior,
+    exact_latent_variance,
+    exact_lml_gradient,
+    exact_posterior,
+    exact_posterior_append,
+    exact_predict,
+)
 from terragp.gp.likelihoods import Likelihood
-from terragp.gp.solvers import factor_B, make_solver
+from terragp.gp.solvers import CGSolver, factor_B, make_solver
 
 __all__ = [
     "ExactPosterior",
     "exact_posterior",
+    "exact_posterior_append",
     "exact_lml_gradient",
     "exact_predict",
     "LaplacePosterior",
@@ -47,86 +56,9 @@ __all__ = [
     "multiclass_proba",
 ]
 
-_LOG2PI = math.log(2.0 * math.pi)
 
 
-# --------------------------------------------------------------------------------------------
-# Exact regression, RW Alg. 2.1 and eq. 5.9
-# --------------------------------------------------------------------------------------------
-@dataclass
-class ExactPosterior:
-    """Exact GP regression posterior.
-
-    ``L L^T = K + noise I`` and ``alpha = (K + noise I)^-1 (y - m)``.
-    """
-
-    L: np.ndarray  # [N, N]
-    alpha: np.ndarray  # [N]
-    lml: float
-    noise_variance: float
-    jitter: float = 0.0
-
-
-def exact_posterior(K: np.ndarray, y: np.ndarray, m: np.ndarray, noise_variance: float,
-                    overwrite_K: bool = False) -> ExactPosterior:
-    """RW Alg. 2.1 lines 2-3 and 8 with a prior mean ``m``."""
-    n = K.shape[0]
-    Ky = K if overwrite_K else K.copy()
-    Ky[np.diag_indices(n)] += noise_variance
-    L, jitter = cholesky(Ky, overwrite=True, what="K + noise I")  # Alg. 2.1, line 2
-    r = y - m
-    alpha = cho_solve(L, r)  # line 3
-    # line 8: log p(y|X) = -1/2 y^T alpha - sum log L_ii - n/2 log 2 pi
-    lml = -0.5 * float(r @ alpha) - float(np.sum(np.log(np.diagonal(L)))) - 0.5 * n * _LOG2PI
-    return ExactPosterior(L=L, alpha=alpha, lml=lml, noise_variance=noise_variance, jitter=jitter)
-
-
-def exact_lml_gradient(post: ExactPosterior, kernel_gradients: Iterable[np.ndarray],
-                       mean_gradient: np.ndarray, noise_is_free: bool) -> np.ndarray:
-    """RW eq. 5.9: ``d lml / d theta_j = 1/2 tr((alpha alpha^T - Ky^-1) dKy/dtheta_j)``.
-
-    Order: kernel hyperparameters, then log noise variance (if free), then mean
-    hyperparameters (``d lml / d theta_m = alpha^T dm``).
-    """
-    Kinv = cho_inverse(post.L)  # trace term only, never used to solve
-    a = post.alpha
-    grads = []
-    for dK in kernel_gradients:
-        grads.append(0.5 * float(a @ dK @ a) - 0.5 * float(np.einsum("ij,ij->", Kinv, dK)))
-    if noise_is_free:  # dKy/dlog(noise) = noise I
-        s2 = post.noise_variance
-        grads.append(0.5 * s2 * (float(a @ a) - float(np.trace(Kinv))))
-    grads.extend((mean_gradient.T @ a).tolist())
-    return np.asarray(grads, dtype=float)
-
-
-def exact_predict(post: ExactPosterior, Ks: np.ndarray, kss_diag: np.ndarray, ms: np.ndarray,
-                  want_var: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-    """RW Alg. 2.1 lines 4-6: latent predictive mean and variance (no observation noise)."""
-    mean = ms + Ks.T @ post.alpha  # line 4
-    if not want_var:
-        return mean, None
-    v = solve_lower(post.L, Ks)  # line 5
-    var = kss_diag - np.einsum("ij,ij->j", v, v)  # line 6
-    return mean, np.maximum(var, 0.0)
-
-
-def exact_latent_variance(post: ExactPosterior, Ks: np.ndarray, kss_diag: np.ndarray
-                          ) -> np.ndarray:
-    """RW Alg. 2.1 lines 5-6 one test point at a time: one BLAS ``dtrsv`` per column of ``Ks``.
-
-    For the few points of a streaming step this is about twice as fast as one
-    ``solve_triangular`` on the block (the factor from :func:`exact_posterior` is already in
-    Fortran order).
-    """
-    from scipy.linalg.blas import dtrsv
-
-    L = np.asfortranarray(post.L)
-    var = np.empty(Ks.shape[1])
-    for j in range(Ks.shape[1]):
-        v = dtrsv(L, Ks[:, j], lower=1)  # line 5
-        var[j] = max(kss_diag[j] - v @ v, 0.0)  # line 6
-    return var
+# Exact regression (RW Alg. 2.1, eq. 5.9): terragp.gp._exact_inference, re-exported here.
 
 
 # --------------------------------------------------------------------------------------------
@@ -153,6 +85,9 @@ class LaplacePosterior:
     converged: bool
     jitter: float = 0.0
     info: dict = field(default_factory=dict)
+    #: ``-d^2 log p(y | f_hat)`` before :func:`positive_W` clips it (negative where it did);
+    #: the implicit term of the LML gradient needs the true Hessian. ``None``: equal to ``W``.
+    W_raw: np.ndarray | None = None
 
 
 def positive_W(d2: np.ndarray, d3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -167,7 +102,9 @@ def positive_W(d2: np.ndarray, d3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     those points: the approximation drops their negative curvature (GPML's ``infLaplace``
     instead keeps ``W < 0`` and factorises with an LU). ``dW+/df = -d3`` where ``W > 0`` and 0
     where it is clipped, which keeps the LML gradient (RW Alg. 5.1, line 9) that of the LML
-    computed with ``W+``.
+    computed with ``W+`` in its explicit part; the mode itself moves with the true
+    Hessian, so :func:`laplace_binary_lml_gradient` corrects its implicit term at the clipped
+    points (``LaplacePosterior.W_raw``).
     """
     W = -d2
     neg = W < 0.0
@@ -191,7 +128,9 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
     m : ndarray (N,)
         Prior mean at the training inputs.
     a0 : ndarray (N,), optional
-        Warm start ``a = K^-1 (f - m)`` (for example from a previous fit).
+        Warm start ``a = K^-1 (f - m)`` (for example from a previous fit, or the previous
+        step of the hyperparameter optimiser); ignored when its objective ``Psi`` is below
+        that of ``a = 0``.
     tol : float
         Stop when the objective ``Psi`` improves by less than ``tol`` and the largest latent
         change is below ``sqrt(tol)``.
@@ -224,6 +163,11 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
         return -0.5 * float(a_ @ Ka_) + float(np.sum(likelihood.derivatives(y, f_)[0]))
 
     psi = psi_of(a, Ka)
+    if a0 is not None:  # a warm start worse than a = 0 (a far step of the optimiser): drop it
+        psi0 = psi_of(np.zeros(n), np.zeros(n))
+        if not psi >= psi0:
+            a, Ka, psi = np.zeros(n), np.zeros(n), psi0
+            f = m.copy()
     converged = False
     it = 0
     while it < max_iter:
@@ -235,11 +179,16 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
         Kb = K @ b
         n_mv += 1
         # lines 5 and 7: a = b - W^1/2 L^T \ (L \ (W^1/2 K b)), the solve by B = L L^T hidden
-        a_new = b - sW * solve(sW, sW * Kb)
+        z, KsWz = (solve.solve_tracking_K(sW, sW * Kb) if isinstance(solve, CGSolver)
+                   else (solve(sW, sW * Kb), None))
+        a_new = b - sW * z
         # line 8 (f = K a + m) with a step-halving line search on Psi; K a_new = K a + K da
         da = a_new - a
-        Kda = K @ da
-        n_mv += 1
+        if KsWz is None:
+            Kda = K @ da
+            n_mv += 1
+        else:  # K a_new = K b - K W^1/2 z: CG formed K W^1/2 z already
+            Kda = Kb - KsWz - Ka
         step = 1.0
         for _ in range(30):  # step halving: Psi must not decrease
             a_try = a + step * da
@@ -282,41 +231,102 @@ def laplace_binary_at_mode(K: np.ndarray, y: np.ndarray, m: np.ndarray, likeliho
     lml = (-0.5 * float(a @ (f_hat - m)) + float(np.sum(lp))
            - float(np.sum(np.log(np.diagonal(L)))))
     return LaplacePosterior(f_hat=f_hat, a=a, W=W, grad=d1, d3=d3, L=L, lml=lml,
+                            W_raw=-d2 if np.any(d2 > 0.0) else None,
                             n_newton=n_newton, n_factorisations=n_factorisations + 1,
                             n_matvec=n_matvec, converged=converged, jitter=jitter)
 
 
+#: Below this ``W_i K_ii`` the diagonal of ``(K^-1 + W)^-1`` at a point whose ``d^3 log p`` is
+#: not dominated by ``W_i`` (a probit tail, the clipped edge of a robust likelihood) is computed
+#: by a triangular solve instead of the O(N^2) identity (which divides by ``W_i``).
+_SMALL_WK = 1e-10
+
+
 def laplace_binary_lml_gradient(post: LaplacePosterior, K: np.ndarray,
                                 kernel_gradients: Iterable[np.ndarray],
-                                mean_gradient: np.ndarray) -> np.ndarray:
+                                mean_gradient: np.ndarray,
+                                counts: dict | None = None) -> np.ndarray:
     """RW Alg. 5.1 (lines 7-15), extended with prior-mean hyperparameters as in GPML.
 
-    Lines 3-6 (the mode, ``W``, ``L`` and ``log q``) are the posterior ``post``.
+    Lines 3-6 (the mode, ``W``, ``L`` and ``log q``) are the posterior ``post``. The only
+    O(N^3) step is ``B^-1`` from the factor ``L`` of the mode (``dpotri``, two
+    Cholesky-equivalents); everything else is O(N^2) per hyperparameter:
 
-    Order: kernel log-hyperparameters, then mean hyperparameters.
+    * line 7, ``R = W^1/2 B^-1 W^1/2``, scales ``B^-1`` in place;
+    * line 8-9, ``diag((K^-1 + W)^-1)``: with ``Sigma = (K^-1 + W)^-1``,
+      ``K R = K W^1/2 B^-1 W^1/2 = (I + K W)^-1 K W = Sigma W``, so
+      ``W_i Sigma_ii = sum_j K_ij R_ij`` (an element-wise product, not the book's
+      ``C = L \\ W^1/2 K``, an N x N triangular solve of three Cholesky-equivalents);
+    * lines 12-15, ``s2^T (b - K R b) = (s2 - R K s2)^T b``: two products by vectors once,
+      then ``b = dK grad`` and ``tr(R dK)`` (element-wise) per hyperparameter.
+
+    Order: kernel log-hyperparameters, then mean hyperparameters. ``counts`` (optional) gets
+    ``"cho_inverse"`` (calls of dpotri) and ``"solve_columns"`` (right-hand sides of the
+    few triangular solves of the fallback below).
     """
     sW = np.sqrt(post.W)
-    L = post.L
-    R = cho_inverse(L)  # line 7: R = W^1/2 L^T \ (L \ W^1/2)
+    W, d3 = post.W, post.d3
+    R = cho_inverse(post.L)  # line 7: R = W^1/2 L^T \ (L \ W^1/2)   [N, N], F-ordered
     R *= sW[:, None]
     R *= sW[None, :]
-    C = solve_lower(L, K * sW[:, None])  # line 8: C = L \ (W^1/2 K)   [N, N]
-    # line 9: s2 = d(-1/2 log|B|)/df_hat = 1/2 diag((K^-1 + W)^-1) d^3 log p(y|f_hat), with
-    # diag((K^-1 + W)^-1) = diag(K) - diag(C^T C) (dW/df = -d^3 log p gives the + sign)
-    s2 = 0.5 * (np.diagonal(K) - np.einsum("ij,ij->j", C, C)) * post.d3
-    del C
+    Rc = R.T  # R is symmetric: its C-ordered view, to pair element-wise with K
+    Kd = np.array(np.diagonal(K))
+    # lines 8-9: diag(Sigma) = diag(K R) / W, Sigma = (K^-1 + W)^-1 (see the docstring)
+    sig = np.zeros(len(W))
+    pos = W > 0.0
+    kr = np.einsum("ij,ij->i", K, Rc)
+    sig[pos] = kr[pos] / W[pos]
+    # where W_i K_ii is tiny the quotient loses digits; there, unless |d3| <= W (logistic:
+    # the error is then below rounding), diag(Sigma)_i = K_ii - |L \ (W^1/2 k_i)|^2 directly
+    few = (d3 != 0.0) & (W * Kd < _SMALL_WK) & (np.abs(d3) > W)
+    if np.any(few):
+        idx = np.flatnonzero(few)
+        C = solve_lower(post.L, K[:, idx] * sW[:, None])
+        sig[idx] = Kd[idx] - np.einsum("ij,ij->j", C, C)
+        del C
+    if counts is not None:
+        counts["cho_inverse"] = counts.get("cho_inverse", 0) + 1
+        counts["solve_columns"] = counts.get("solve_columns", 0) + int(few.sum())
+    # line 9: s2 = d(-1/2 log|B|)/df_hat = 1/2 diag(Sigma) d^3 log p(y|f_hat)
+    # (dW/df = -d^3 log p gives the + sign)
+    s2 = 0.5 * sig * d3
+    t = s2 - R @ (K @ s2)  # s2^T (b - K R b) = t^T b, lines 14-15
+    if post.W_raw is not None:
+        t = _clipped_correction(post, K, R, t)
     a = post.a
+    ag = np.column_stack([a, post.grad])
     grads = []
     for dK in kernel_gradients:  # lines 11-15, line 11: C = dK/dtheta_j
-        s1 = 0.5 * float(a @ dK @ a) - 0.5 * float(np.einsum("ij,ij->", R, dK))  # line 12
-        b = dK @ post.grad  # line 13
-        s3 = b - K @ (R @ b)  # line 14
-        grads.append(s1 + float(s2 @ s3))  # line 15
-    for j in range(mean_gradient.shape[1]):
-        dm = mean_gradient[:, j]
-        # explicit a^T dm, implicit through f_hat: df_hat = (I + K W)^-1 dm = dm - K R dm
-        grads.append(float(a @ dm) + float(s2 @ (dm - K @ (R @ dm))))
+        u = dK @ ag  # [dK a, dK grad]: one pass over dK
+        # line 12: s1 = 1/2 a^T dK a - 1/2 tr(R dK); line 13: b = dK grad
+        s1 = 0.5 * float(a @ u[:, 0]) - 0.5 * float(np.einsum("ij,ij->", Rc, dK))
+        grads.append(s1 + float(t @ u[:, 1]))  # line 15
+        del u
+    # mean: explicit a^T dm, implicit through f_hat: df_hat = (I + K W)^-1 dm = dm - K R dm,
+    # so s2^T df_hat = t^T dm
+    grads.extend(((a + t) @ mean_gradient).tolist())
     return np.asarray(grads, dtype=float)
+
+
+def _clipped_correction(post: LaplacePosterior, K: np.ndarray, R: np.ndarray,
+                        t0: np.ndarray) -> np.ndarray:
+    """``(I + W K)^-1 s2`` with the true ``W`` where :func:`positive_W` clipped it.
+
+    The mode moves with theta as ``df_hat = (I + K W)^-1 (dK grad + dm)`` (the implicit function
+    theorem on ``f_hat = K grad log p(f_hat) + m``) with the Hessian's ``W``, negative at the
+    clipped points ``C``. With ``A = I + K W+`` and ``W = W+ + E_C w_C E_C^T`` (rank |C|),
+    Woodbury gives ``(I + W K)^-1 s2 = t0 - G S^-1 w_C K_C^T t0`` with ``t0 = A^-T s2``,
+    ``G = A^-T E_C = E_C - R K_C`` and ``S = I + w_C (K_CC - K_C^T R K_C)``, O(N^2 |C|).
+    """
+    assert post.W_raw is not None
+    C = np.flatnonzero(post.W_raw != post.W)
+    w = post.W_raw[C] - post.W[C]
+    KC = K[:, C]
+    RKC = R @ KC  # [N, |C|]
+    G = -RKC
+    G[C, np.arange(C.size)] += 1.0
+    S = np.eye(C.size) + w[:, None] * (KC[C] - KC.T @ RKC)
+    return t0 - G @ np.linalg.solve(S, w * (KC.T @ t0))
 
 
 def laplace_binary_predict(post: LaplacePosterior, Ks: np.ndarray, kss_diag: np.ndarray,

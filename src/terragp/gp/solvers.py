@@ -108,21 +108,54 @@ class CGSolver:
         self.n_matvec = 0
 
     def __call__(self, sW: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return self.solve_tracking_K(sW, r)[0]
+
+    def solve_tracking_K(self, sW: np.ndarray, r: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray | None]:
+        """``z = B^-1 r`` and ``K W^1/2 z``, the product CG forms anyway.
+
+        Each CG product ``B p = p + W^1/2 K W^1/2 p`` computes ``K W^1/2 p``; summing those
+        with the CG step lengths gives ``K W^1/2 z`` without one more product by ``K`` (the
+        Newton step of RW Alg. 3.1 needs ``K a`` with ``a = b - W^1/2 z``). ``None`` after a
+        Cholesky fallback.
+        """
         K = self.K
-
-        def matvec(v: np.ndarray) -> np.ndarray:
-            return v + sW * (K @ (sW * v))
-
         prec = _woodbury_preconditioner(self.G, sW) if self.G is not None else None
-        z, nm, ok = conjugate_gradients(matvec, r, self._z, self.rtol, self.max_iter, prec)
+        x = self._z.copy()
+        Kx = K @ (sW * x)  # K W^1/2 x, kept in step with x
+        res = r - (x + sW * Kx)
+        nm = 1
+        zr = prec(res) if prec is not None else res
+        p = zr.copy()
+        rz = float(res @ zr)
+        target = (self.rtol * float(np.linalg.norm(r))) ** 2
+        ok = float(res @ res) <= target
+        for _ in range(self.max_iter):
+            if ok:
+                break
+            Kp = K @ (sW * p)
+            nm += 1
+            Ap = p + sW * Kp
+            alpha = rz / float(p @ Ap)
+            x += alpha * p
+            Kx += alpha * Kp
+            res -= alpha * Ap
+            ok = float(res @ res) <= target
+            zr = prec(res) if prec is not None else res
+            rz_new = float(res @ zr)
+            p *= rz_new / rz
+            p += zr
+            rz = rz_new
         self.n_matvec += nm
         if not ok:
             L, _ = factor_B(K, sW)
             self.n_factorisations += 1
-            z = cho_solve(L, r)
+            x = cho_solve(L, r)
             del L
-        self._z = z
-        return z
+            self._z = x
+            return x, None
+        self._z = x
+        return x, Kx
 
 
 def make_solver(K: np.ndarray, solver: str = "auto", *, cg_tol: float = 1e-9,
