@@ -27,6 +27,7 @@ from terragp.gp._estimator import (
 )
 from terragp.gp._optimize import maximise_lml
 from terragp.gp._validation import (
+    MAX_GP_TRAIN,
     check_classifier_state,
     check_finite_kernel,
     check_finite_prediction,
@@ -184,6 +185,62 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         self.log_marginal_likelihood_value_ = self.posterior_.lml
         self.n_newton_ = self.posterior_.n_newton
         self.proba_seed_ = self._proba_seed(rng)
+        return self
+
+    def update(self, X, y) -> GPClassifier:
+        """Add labelled points ``X`` (k, D), ``y`` (k,) to the fitted exact binary classifier.
+
+        Hyperparameters stay as fitted. Newton (RW Alg. 3.1) restarts on the union from the
+        fitted mode, the new points at their predictive mean (``a = [a_hat, 0]`` gives
+        ``f = K a + m = [f_hat, m* + K*^T a_hat]``, RW eq. 3.21 at the mode), so it needs a few
+        steps instead of a fit from ``a = 0``; ``B`` is then factorised once at the new mode
+        (its ``W`` changes at every point, so the factor cannot be extended exactly). The
+        result equals a refit on the union with ``optimizer=None`` and the fitted
+        hyperparameters, to Newton tolerance (for a likelihood that is not log-concave, such
+        as :class:`~terragp.gp.likelihoods.RobustLogistic`, Newton may in principle reach
+        another local mode than a refit from zero).
+
+        Returns
+        -------
+        GPClassifier
+            ``self``, updated.
+
+        Raises
+        ------
+        InputError
+            A multi-class model (refit it on the union), labels of a class the model was not
+            fitted with, inputs of the wrong shape, or a union over ``MAX_GP_TRAIN`` points.
+        """
+        check_is_fitted(self, "posterior_", msg="This GPClassifier is not fitted yet: call "
+                        "fit(X, y) before update")
+        if self._multiclass or not isinstance(self.posterior_, inf.LaplacePosterior):
+            raise InputError("update() adds points to exact binary classifiers only; refit a "
+                             "multi-class one on the union")
+        X = check_X(X, n_features=self.n_features_in_)
+        y = check_y_classification(y)
+        check_same_length(X, y)
+        new = ~np.isin(y, self.classes_)
+        if np.any(new):
+            raise InputError(f"y holds classes the model was not fitted with: "
+                             f"{np.unique(y[new]).tolist()} (classes {self.classes_.tolist()})")
+        n_all = self.X_train_.shape[0] + X.shape[0]
+        if n_all > MAX_GP_TRAIN:
+            raise InputError(f"the updated GPClassifier would hold {n_all} training points, "
+                             f"over the limit of {MAX_GP_TRAIN}")
+        assert self.likelihood_ is not None  # binary fits set it
+        X_all = np.vstack([self.X_train_, X])
+        y_all = np.concatenate([self.y_train_, np.where(y == self.classes_[1], 1.0, -1.0)])
+        with np.errstate(over="ignore", invalid="ignore"):
+            K = self.kernel_(X_all)
+        check_finite_kernel(K, X_all)
+        a0 = np.concatenate([self.posterior_.a, np.zeros(X.shape[0])])
+        self.posterior_ = inf.laplace_binary(K, y_all, self.mean_(X_all), self.likelihood_,
+                                             a0=a0, tol=self.newton_tol,
+                                             max_iter=self.max_iter_newton, solver=self.solver)
+        del K
+        self.X_train_, self.y_train_ = X_all, y_all
+        self.log_marginal_likelihood_value_ = self.posterior_.lml
+        self.n_newton_ = self.posterior_.n_newton
         return self
 
     def _proba_seed(self, rng: np.random.Generator) -> int:

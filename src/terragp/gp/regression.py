@@ -29,6 +29,7 @@ from terragp.gp._estimator import (
 )
 from terragp.gp._optimize import maximise_lml
 from terragp.gp._validation import (
+    MAX_GP_TRAIN,
     check_finite_kernel,
     check_finite_prediction,
     check_regressor_state,
@@ -182,6 +183,64 @@ class GPRegressor(RegressorMixin, BaseEstimator):
         self.kernel_ = outputs[0].kernel
         self.mean_ = outputs[0].mean
         self.noise_variance_ = outputs[0].noise_variance
+        lmls = [o.post.lml for o in outputs]
+        self.log_marginal_likelihood_value_ = lmls[0] if len(lmls) == 1 else float(np.sum(lmls))
+        return self
+
+    def update(self, X, y) -> GPRegressor:
+        """Add labelled points ``X`` (k, D), ``y`` (k,) or (k, K) to the fitted exact model.
+
+        Hyperparameters stay as fitted; each output's Cholesky factor of ``K + noise I`` is
+        extended by a block (rank-k) step, O(N^2 k), instead of refactorised (O(N^3))
+        (:func:`~terragp.gp.inference.exact_posterior_append`). The result equals a refit on
+        the union with ``optimizer=None`` and the fitted hyperparameters (to rounding;
+        ``normalize_y`` recomputes the normalisation on the union, as such a refit does).
+
+        Returns
+        -------
+        GPRegressor
+            ``self``, updated.
+
+        Raises
+        ------
+        InputError
+            Inputs of the wrong shape or number of outputs, or a union over ``MAX_GP_TRAIN``
+            points (its saved state could not be loaded).
+        """
+        check_is_fitted(self, "outputs_", msg="This GPRegressor is not fitted yet: call "
+                        "fit(X, y) before update")
+        X = check_X(X, n_features=self.n_features_in_)
+        y = check_y_regression(y)
+        check_same_length(X, y)
+        if y.ndim != self.y_train_.ndim or (y.ndim == 2 and y.shape[1] != self.y_train_.shape[1]):
+            raise InputError(f"y must have the shape of the training targets (n, "
+                             f"{'' if self.y_train_.ndim == 1 else self.y_train_.shape[1]}), "
+                             f"got {y.shape}")
+        n_all = self.X_train_.shape[0] + X.shape[0]
+        if n_all > MAX_GP_TRAIN:
+            raise InputError(f"the updated GPRegressor would hold {n_all} training points, over "
+                             f"the limit of {MAX_GP_TRAIN}")
+        if not all(isinstance(o.post, inf.ExactPosterior) for o in self.outputs_):
+            raise InputError("update() adds points to exact models only")
+        X_all = np.vstack([self.X_train_, X])
+        y_all = np.concatenate([self.y_train_, y])
+        Y = y_all[:, None] if y_all.ndim == 1 else y_all
+        outputs = []
+        for j, o in enumerate(self.outputs_):
+            shift, scale = o.y_shift, o.y_scale
+            if self.normalize_y:  # as fit does, on the union
+                shift = float(np.mean(Y[:, j]))
+                scale = float(np.std(Y[:, j])) or 1.0
+            with np.errstate(over="ignore", invalid="ignore"):
+                K12 = o.kernel(self.X_train_, X)
+                K22 = o.kernel(X)
+            check_finite_kernel(K22, X)
+            check_finite_kernel(K12, X)
+            post = inf.exact_posterior_append(o.post, K12, K22, (Y[:, j] - shift) / scale,
+                                              o.mean(X_all))
+            outputs.append(RegressionOutput(o.kernel, o.mean, o.noise_variance, post, shift,
+                                            scale))
+        self.X_train_, self.y_train_, self.outputs_ = X_all, y_all, outputs
         lmls = [o.post.lml for o in outputs]
         self.log_marginal_likelihood_value_ = lmls[0] if len(lmls) == 1 else float(np.sum(lmls))
         return self
