@@ -93,11 +93,107 @@ def _run_terragp(args, X, y, Xs, q):
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     post = clf.posterior_
+    chol_t = _chol_time(clf, X) if args.counts else None
     q.put(dict(fit_wall=t1 - t0, fit_cpu=c1 - c0, pred_wall=t2 - t1, pred_cpu=c2 - c1,
                n_chol=post.n_factorisations, newton=post.n_newton, n_matvec=post.n_matvec,
+               chol_t=chol_t, n=len(y),
                mu=mu, var=var, p=p, traced=peak,
                maxrss=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
                lml=clf.log_marginal_likelihood_value_))
+
+
+def _chol_time(clf, X, repeats: int = 3) -> float:
+    """Median wall time of one Cholesky of ``B = I + W^1/2 K W^1/2`` at the fitted mode."""
+    from terragp.gp.solvers import factor_B
+
+    K = clf.kernel_(X)
+    sW = np.sqrt(clf.posterior_.W)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        factor_B(K, sW)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _chol_equivalents(n: int, n_factorisations: int, n_inverse: int, n_matvec: int,
+                      solve_columns: int = 0, precond_rank: int = 0) -> float:
+    """Flops of the linear algebra over the ``n^3 / 3`` flops of one n x n Cholesky.
+
+    A factorisation is 1, ``dpotri`` (an inverse from the factor) 2, a product by an n x n
+    matrix ``2 n^2``, a triangular solve ``n^2`` per right-hand side, the rank-r pivoted
+    Cholesky preconditioner ``n r^2``.
+    """
+    chol = n ** 3 / 3.0
+    flops = ((n_factorisations + 2 * n_inverse) * chol + 2.0 * n * n * n_matvec
+             + n * n * solve_columns + n * precond_rank ** 2)
+    return flops / chol
+
+
+def _run_lml_counts(args, X, y, q):
+    """One LML + gradient (RW Alg. 5.1) as the optimiser evaluates it, phase by phase."""
+    from terragp.gp import GPClassifier, berczi_kernel
+    from terragp.gp import inference as inf
+    from terragp.gp.solvers import CG_MIN_N, factor_B
+
+    clf = GPClassifier(kernel=berczi_kernel(THETA3, THETA4), optimizer=None,
+                       solver=args.solver).fit(X, y)
+    k, mu, lik = clf.kernel_, clf.mean_, clf.likelihood_
+    a0 = clf.posterior_.a
+    sW = np.sqrt(clf.posterior_.W)
+    rank = 300 if (args.solver == "cg" or (args.solver == "auto" and len(y) >= CG_MIN_N)) else 0
+    rows = []
+    for _ in range(args.count_repeats):
+        K = k(X)
+        t0 = time.perf_counter()
+        factor_B(K, sW)  # the reference: one Cholesky of the same size, same run
+        t1 = time.perf_counter()
+        K = k(X)  # RW Alg. 5.1, the whole evaluation from here (as GPClassifier._lml)
+        m = mu(X)
+        t2 = time.perf_counter()
+        post = inf.laplace_binary(K, clf.y_train_, m, lik, a0=a0, solver=args.solver)
+        t3 = time.perf_counter()
+        counts: dict = {}
+        g = inf.laplace_binary_lml_gradient(post, K, k.gradient(X), mu.gradient(X),
+                                            counts=counts)
+        t4 = time.perf_counter()
+        rows.append(dict(chol=t1 - t0, kernel=t2 - t1, newton=t3 - t2, grad=t4 - t3,
+                         total=t4 - t1, n_newton=post.n_newton, n_fact=post.n_factorisations,
+                         n_matvec=post.n_matvec, **counts))
+        del K
+    med = {key: statistics.median(r[key] for r in rows) for key in
+           ("chol", "kernel", "newton", "grad", "total")}
+    r0 = rows[-1]
+    med["flop_equiv"] = _chol_equivalents(len(y), r0["n_fact"], r0["cho_inverse"],
+                                          r0["n_matvec"], r0["solve_columns"], rank)
+    med.update(n=len(y), n_newton=r0["n_newton"], n_fact=r0["n_fact"],
+               n_matvec=r0["n_matvec"], n_inverse=r0["cho_inverse"],
+               solve_columns=r0["solve_columns"], lml=float(post.lml), gradient=np.asarray(g))
+    q.put(med)
+
+
+def _run_update(args, X, y, Xn, yn, q):
+    """Median time of adding ``len(yn)`` labels to a fitted model, against a refit."""
+    import copy
+
+    from terragp.gp import GPClassifier, berczi_kernel
+
+    clf = GPClassifier(kernel=berczi_kernel(THETA3, THETA4), optimizer=None,
+                       solver=args.solver).fit(X, y)
+    Xu, yu = np.vstack([X, Xn]), np.concatenate([y, yn])
+    upd, ref = [], []
+    for _ in range(args.update_repeats):
+        c = copy.deepcopy(clf)
+        t0 = time.perf_counter()
+        c.update(Xn, yn)
+        t1 = time.perf_counter()
+        r = GPClassifier(kernel=clf.kernel_, optimizer=None, solver=args.solver).fit(Xu, yu)
+        t2 = time.perf_counter()
+        upd.append(t1 - t0)
+        ref.append(t2 - t1)
+    dp = float(np.max(np.abs(c.posterior_.f_hat - r.posterior_.f_hat)))
+    q.put(dict(update=statistics.median(upd), refit=statistics.median(ref), df=dp,
+               n_newton=c.n_newton_, n_newton_refit=r.n_newton_))
 
 
 def _run_grad(args, which, X, y, q):
@@ -146,6 +242,15 @@ def main(argv=None) -> int:
     ap.add_argument("--grad-n", type=int, default=2000, help="n for the LML+gradient timing "
                     "(0 to skip)")
     ap.add_argument("--skip-sklearn", action="store_true")
+    ap.add_argument("--count-n", type=int, default=3000, help="n for the Cholesky-equivalent "
+                    "count of one LML + gradient (0 to skip)")
+    ap.add_argument("--count-repeats", type=int, default=3)
+    ap.add_argument("--update-n", type=int, default=5000, help="model size for the update "
+                    "timing (0 to skip)")
+    ap.add_argument("--update-k", type=int, default=50, help="labels added by the update")
+    ap.add_argument("--update-repeats", type=int, default=3)
+    ap.add_argument("--no-counts", dest="counts", action="store_false",
+                    help="skip the Cholesky-equivalent counts of the fit")
     args = ap.parse_args(argv)
 
     X, y, Xs, ys = make_problem(args.n_train, args.n_test, args.d, args.seed)
@@ -199,6 +304,34 @@ def main(argv=None) -> int:
               f"largest probability difference {np.max(np.abs(t['p'] - s['p'])):.2e} "
               "(scikit-learn approximates the logistic-Gaussian integral; terragp integrates "
               "it)")
+    if args.counts:
+        rank = 300 if args.solver != "cholesky" else 0  # auto: CG at this n
+        eq = _chol_equivalents(t["n"], t["n_chol"], 0, t["n_matvec"], 0, rank)
+        print(f"fit at n={t['n']}: {eq:.2f} "
+              f"Cholesky-equivalents by flops ({t['n_chol']} factorisations, "
+              f"{t['n_matvec']} products by K); wall {med('terragp', 'fit_wall'):.2f}s = "
+              f"{med('terragp', 'fit_wall') / t['chol_t']:.2f} x one Cholesky of B "
+              f"({t['chol_t']:.2f}s, same process)")
+    if args.count_n:
+        Xc, yc, _, _ = make_problem(args.count_n, 1, args.d, args.seed)
+        c = _in_process(_run_lml_counts, args, Xc, yc)
+        print(f"\nLML + gradient at n={c['n']} (RW Alg. 5.1, warm start at the mode, medians of "
+              f"{args.count_repeats}): {c['flop_equiv']:.2f} Cholesky-equivalents by flops "
+              f"({c['n_fact']} factorisation, {c['n_inverse']} inverse from the factor, "
+              f"{c['n_matvec']} products by K, {c['solve_columns']} solve columns; "
+              f"{c['n_newton']} Newton); wall {c['total']:.2f}s = "
+              f"{c['total'] / c['chol']:.2f} x one Cholesky ({c['chol']:.2f}s): kernel "
+              f"{c['kernel']:.2f}s, Newton + factor {c['newton']:.2f}s, gradient "
+              f"{c['grad']:.2f}s (with dK)")
+    if args.update_n:
+        Xa, ya, _, _ = make_problem(args.update_n + args.update_k, 1, args.d, args.seed + 1)
+        u = _in_process(_run_update, args, Xa[:args.update_n], ya[:args.update_n],
+                        Xa[args.update_n:], ya[args.update_n:])
+        print(f"\nupdate: {args.update_k} labels into a model of {args.update_n}: "
+              f"{u['update'] * 1e3:.0f} ms (median of {args.update_repeats}; "
+              f"{u['n_newton']} Newton steps) vs refit on the union {u['refit']:.2f}s "
+              f"({u['n_newton_refit']} Newton steps): {u['refit'] / u['update']:.1f}x; "
+              f"max |f_hat difference| {u['df']:.1e}")
     if args.grad_n:
         Xg, yg = X[:args.grad_n], y[:args.grad_n]
         gt = _in_process(_run_grad, args, "terragp", Xg, yg)
