@@ -9,6 +9,12 @@ memory is measured cleanly, and prints wall and CPU time, the ratio, peak memory
 iterations and Cholesky factorisations, and the largest latent-mean difference. It also times one
 LML-plus-gradient evaluation of each at a smaller size (``--grad-n``).
 
+Issue 12 figures, in the same run: the Cholesky-equivalents of the fit and of one LML +
+gradient at ``--count-n`` (by flops: a factorisation 1, an inverse from the factor 2, a product
+by K ``2 n^2 / (n^3 / 3)``; and by wall and CPU time against a Cholesky of ``B`` of the same
+size timed in the same process), and the median time of ``GPClassifier.update`` adding
+``--update-k`` labels to a model of ``--update-n`` against a refit on the union.
+
 Usage::
 
     python benchmarks/gp_classifier.py                 # n_train 6800, n_test 1700, d 25
@@ -145,9 +151,9 @@ def _run_lml_counts(args, X, y, q):
     rows = []
     for _ in range(args.count_repeats):
         K = k(X)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         factor_B(K, sW)  # the reference: one Cholesky of the same size, same run
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         K = k(X)  # RW Alg. 5.1, the whole evaluation from here (as GPClassifier._lml)
         m = mu(X)
         t2 = time.perf_counter()
@@ -156,13 +162,14 @@ def _run_lml_counts(args, X, y, q):
         counts: dict = {}
         g = inf.laplace_binary_lml_gradient(post, K, k.gradient(X), mu.gradient(X),
                                             counts=counts)
-        t4 = time.perf_counter()
+        t4, c4 = time.perf_counter(), time.process_time()
         rows.append(dict(chol=t1 - t0, kernel=t2 - t1, newton=t3 - t2, grad=t4 - t3,
-                         total=t4 - t1, n_newton=post.n_newton, n_fact=post.n_factorisations,
+                         total=t4 - t1, chol_cpu=c1 - c0, total_cpu=c4 - c1,
+                         n_newton=post.n_newton, n_fact=post.n_factorisations,
                          n_matvec=post.n_matvec, **counts))
         del K
     med = {key: statistics.median(r[key] for r in rows) for key in
-           ("chol", "kernel", "newton", "grad", "total")}
+           ("chol", "kernel", "newton", "grad", "total", "chol_cpu", "total_cpu")}
     r0 = rows[-1]
     med["flop_equiv"] = _chol_equivalents(len(y), r0["n_fact"], r0["cho_inverse"],
                                           r0["n_matvec"], r0["solve_columns"], rank)
@@ -213,12 +220,14 @@ def _run_grad(args, which, X, y, q):
                            solver=args.solver).fit(X, y)
         theta = clf.kernel_.theta
         f = lambda: clf.log_marginal_likelihood(theta, eval_gradient=True)  # noqa: E731
-    times = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
+    times, cpus = [], []
+    for _ in range(max(args.repeats, 3)):
+        t0, c0 = time.perf_counter(), time.process_time()
         lml, g = f()
         times.append(time.perf_counter() - t0)
-    q.put(dict(t=statistics.median(times), lml=float(lml), grad=np.asarray(g)))
+        cpus.append(time.process_time() - c0)
+    q.put(dict(t=statistics.median(times), cpu=statistics.median(cpus), lml=float(lml),
+               grad=np.asarray(g)))
 
 
 def _in_process(target, *a):
@@ -322,7 +331,7 @@ def main(argv=None) -> int:
               f"{c['n_newton']} Newton); wall {c['total']:.2f}s = "
               f"{c['total'] / c['chol']:.2f} x one Cholesky ({c['chol']:.2f}s): kernel "
               f"{c['kernel']:.2f}s, Newton + factor {c['newton']:.2f}s, gradient "
-              f"{c['grad']:.2f}s (with dK)")
+              f"{c['grad']:.2f}s (with dK); CPU {c['total_cpu'] / c['chol_cpu']:.2f} x")
     if args.update_n:
         Xa, ya, _, _ = make_problem(args.update_n + args.update_k, 1, args.d, args.seed + 1)
         u = _in_process(_run_update, args, Xa[:args.update_n], ya[:args.update_n],
@@ -338,7 +347,8 @@ def main(argv=None) -> int:
         line = f"\nLML + gradient at n={len(yg)}: terragp {gt['t']:.2f}s"
         if not args.skip_sklearn:
             gs = _in_process(_run_grad, args, "sklearn", Xg, yg)
-            line += (f", sklearn {gs['t']:.2f}s, ratio {gs['t'] / gt['t']:.1f}x; "
+            line += (f", sklearn {gs['t']:.2f}s, ratio {gs['t'] / gt['t']:.1f}x (CPU "
+                     f"{gs['cpu'] / gt['cpu']:.1f}x; medians of {max(args.repeats, 3)}); "
                      f"max |grad diff| {np.max(np.abs(gt['grad'] - gs['grad'])):.2e}")
         print(line)
     return 0
