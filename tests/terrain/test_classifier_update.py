@@ -38,7 +38,7 @@ def test_sparse_update_equals_a_fit_on_the_union_with_the_same_state(method):
     assert np.max(np.abs(a.predict_proba(Xt) - b.predict_proba(Xt))) < 0.05
 
 
-def test_exact_and_non_gp_classifiers_say_what_they_cannot():
+def test_non_gp_classifiers_say_what_they_cannot():
     X, y = _gestalt(200, 0)
     svm = TraversabilityClassifier("svm_gestalt", {"C": 1.0, "gamma": 1.0}).fit(X, y)
     assert not can_update(svm)

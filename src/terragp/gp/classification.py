@@ -210,7 +210,11 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         return self
 
     def update(self, X, y) -> GPClassifier:
-        """Add labelled points ``X`` (k, D), ``y`` (k,) to the fitted exact binary classifier.
+        """Add labelled points ``X`` (k, D), ``y`` (k,) to the fitted classifier.
+
+        A sparse model (``n_inducing``, issue 12) keeps its inducing inputs and restarts Newton
+        from its previous mode too (:func:`terragp.gp.sparse_classification`; binary and
+        multi-class), forming its ``m x m`` factor once at the new mode. An exact binary model:
 
         Hyperparameters stay as fitted. Newton (RW Alg. 3.1) restarts on the union from the
         fitted mode, the new points at their predictive mean (``a = [a_hat, 0]`` gives
@@ -235,6 +239,8 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         """
         check_is_fitted(self, "posterior_", msg="This GPClassifier is not fitted yet: call "
                         "fit(X, y) before update")
+        if self.n_inducing is not None:  # -- sparse (issue 12)
+            return self._update_sparse(X, y)
         if self._multiclass or not isinstance(self.posterior_, inf.LaplacePosterior):
             raise InputError("update() adds points to exact binary classifiers only; refit a "
                              "multi-class one on the union")
@@ -358,18 +364,6 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
                         "fit(X, y) before update(X, y)")
         _sparse.update_sparse(self, X, y)
         return self
-
-    def update(self, X, y) -> GPClassifier:
-        """Add labelled points ``X`` (K, D), ``y`` (K,) to the fitted model without a refit.
-
-        Hyperparameters (and a sparse model's inducing inputs) stay as fitted; Newton restarts
-        from the previous mode with the new points at their predictive mean. The result equals
-        a fit on the union with these hyperparameters (``optimizer=None``), to Newton tolerance.
-        """
-        if self.n_inducing is not None:
-            return self._update_sparse(X, y)
-        raise NotImplementedError("update() is implemented for sparse models (n_inducing=m); "
-                                  "refit an exact model on the union instead")
 
     def to_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """The fitted classifier as plain arrays and JSON-able metadata (no pickle).

@@ -212,8 +212,8 @@ def add_answers(classifier: TraversabilityClassifier, X_train: np.ndarray, y_tra
                 ) -> tuple[TraversabilityClassifier, np.ndarray, np.ndarray]:
     """Add answered questions to a training set and update or refit the classifier.
 
-    A GPC that can update (:func:`can_update`: a sparse one, or an exact one whose estimator
-    supports it) takes the answers by an incremental update of its posterior, on a copy; any
+    A GPC (:func:`can_update`) takes the answers by an incremental update of its posterior
+    (:meth:`terragp.gp.GPClassifier.update`), on a copy; any
     other classifier is refitted on the union with the same method, hyperparameters
     (``classifier.params``, the log mean of a robust GPC included) and ``random_state``. Both
     keep the hyperparameters; the update also keeps the input scaling, the refit recomputes it
@@ -261,9 +261,8 @@ def add_answers(classifier: TraversabilityClassifier, X_train: np.ndarray, y_tra
 
 def can_update(classifier: TraversabilityClassifier) -> bool:
     """Whether a trained classifier takes new labels by an incremental update of its GP
-    posterior (:meth:`TraversabilityClassifier.update`) rather than a refit."""
+    posterior (:meth:`TraversabilityClassifier.update`, :meth:`terragp.gp.GPClassifier.update`:
+    exact or sparse, binary) rather than a refit."""
     est = classifier.estimator_
-    if not classifier.method.startswith("gpc") or est is None or not hasattr(est, "update"):
-        return False
-    probe = getattr(est, "supports_update", None)  # an exact GPC that can update says so
-    return bool(probe() if callable(probe) else getattr(est, "n_inducing", None) is not None)
+    return (classifier.method.startswith("gpc") and est is not None
+            and callable(getattr(est, "update", None)))
