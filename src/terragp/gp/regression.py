@@ -20,6 +20,7 @@ from sklearn.utils.validation import check_is_fitted
 from terragp._rng import as_generator
 from terragp.errors import InputError
 from terragp.gp import inference as inf
+from terragp.gp import sparse_regression as sparse
 from terragp.gp._estimator import (
     STATE_VERSION,
     check_kernel_mean,
@@ -50,7 +51,7 @@ class RegressionOutput:
     kernel: Kernel
     mean: Mean
     noise_variance: float
-    post: inf.ExactPosterior
+    post: inf.ExactPosterior | sparse.SparsePosterior
     y_shift: float
     y_scale: float
 
@@ -74,17 +75,29 @@ class GPRegressor(RegressorMixin, BaseEstimator):
     normalize_y : bool
         Standardise each output before fitting (predictions are transformed back).
     random_state : int, Generator or None
+    n_inducing : int or None
+        None (the default): the exact GP. An integer ``M``: the sparse VFE approximation of
+        Titsias (2009) with ``M`` inducing inputs (:mod:`terragp.gp.sparse_regression`;
+        O(N M^2), hyperparameters from its lower bound on the LML, which
+        ``log_marginal_likelihood_value_`` then holds). ``M >= N`` uses every training input.
+    inducing : {"kmeans++", "pivoted_cholesky"} or ndarray (M, D)
+        How the sparse model's inducing inputs are chosen among the training inputs
+        (:func:`terragp.gp.inducing.select_inducing`, seeded by ``random_state``), or the
+        inducing inputs themselves.
 
     Notes
     -----
     A 2-D ``y`` (N, K) fits K independent models, each with its own hyperparameters.
+    A sparse model loaded by :meth:`from_state` keeps only its statistics: its ``X_train_``
+    and ``y_train_`` have no rows.
     """
 
     def __init__(self, kernel: Kernel | None = None, mean: Mean | None = None,
                  noise_variance: float = 1e-2,
                  noise_variance_bounds: tuple[float, float] | str = (1e-8, 1e3),
                  optimizer="fmin_l_bfgs_b", n_restarts_optimizer: int = 0,
-                 normalize_y: bool = False, random_state=None):
+                 normalize_y: bool = False, random_state=None, n_inducing: int | None = None,
+                 inducing: str | np.ndarray = "kmeans++"):
         self.kernel = kernel
         self.mean = mean
         self.noise_variance = noise_variance
@@ -93,6 +106,8 @@ class GPRegressor(RegressorMixin, BaseEstimator):
         self.n_restarts_optimizer = n_restarts_optimizer
         self.normalize_y = normalize_y
         self.random_state = random_state
+        self.n_inducing = n_inducing
+        self.inducing = inducing
 
     # -- the objective -----------------------------------------------------------------------
     def _noise_free(self) -> bool:
@@ -144,6 +159,8 @@ class GPRegressor(RegressorMixin, BaseEstimator):
         Y = y[:, None] if y.ndim == 1 else y
         kernel0, mean0 = check_kernel_mean(self.kernel, self.mean)
         rng = as_generator(self.random_state)
+        if self.n_inducing is not None:  # sparse (VFE) branch: gp/sparse_regression.py
+            return self._set_fitted(X, y, sparse.fit_outputs(self, X, Y, kernel0, mean0, rng))
         outputs = []
         for j in range(Y.shape[1]):
             yj = Y[:, j]
@@ -175,6 +192,10 @@ class GPRegressor(RegressorMixin, BaseEstimator):
             check_finite_kernel(K, X)
             post = inf.exact_posterior(K, yn, mu(X), noise, overwrite_K=True)
             outputs.append(RegressionOutput(k, mu, noise, post, shift, scale))
+        return self._set_fitted(X, y, outputs)
+
+    def _set_fitted(self, X: np.ndarray, y: np.ndarray, outputs: list[RegressionOutput]
+                    ) -> GPRegressor:
         self.X_train_ = X
         self.y_train_ = y
         self.outputs_ = outputs
@@ -205,8 +226,14 @@ class GPRegressor(RegressorMixin, BaseEstimator):
             for sl in chunks(m):
                 Xs = X[sl]
                 with np.errstate(over="ignore", invalid="ignore"):  # checked below
-                    mu, v = inf.exact_predict(o.post, o.kernel(self.X_train_, Xs),
-                                              o.kernel.diag(Xs), o.mean(Xs), want_var=want_var)
+                    if isinstance(o.post, sparse.SparsePosterior):
+                        mu, v = sparse.sparse_predict(o.post, o.kernel, o.mean, Xs,
+                                                      None if want_var else 0)
+                        v = v if want_var else None
+                    else:
+                        mu, v = inf.exact_predict(o.post, o.kernel(self.X_train_, Xs),
+                                                  o.kernel.diag(Xs), o.mean(Xs),
+                                                  want_var=want_var)
                 mean[sl, j] = mu * o.y_scale + o.y_shift
                 if v is not None:
                     if include_noise:
@@ -260,6 +287,9 @@ class GPRegressor(RegressorMixin, BaseEstimator):
     def _predict_f(self, X: np.ndarray, n_var: int | None, output: int
                    ) -> tuple[np.ndarray, np.ndarray]:
         o = self.outputs_[output]
+        if isinstance(o.post, sparse.SparsePosterior):  # O(M) per mean, O(M^2) per variance
+            mu, var = sparse.sparse_predict(o.post, o.kernel, o.mean, X, n_var)
+            return mu * o.y_scale + o.y_shift, var * o.y_scale ** 2
         Ks = o.kernel(self.X_train_, X)  # [N, M]
         mu = o.mean(X) + Ks.T @ o.post.alpha  # RW Alg. 2.1, line 4
         m = X.shape[0] if n_var is None else int(n_var)
@@ -274,6 +304,8 @@ class GPRegressor(RegressorMixin, BaseEstimator):
         """
         if not hasattr(self, "outputs_"):
             raise ValueError("the GPRegressor is not fitted: nothing to save")
+        if self.n_inducing is not None:  # sparse: inducing inputs and statistics, no data
+            return sparse.state_of(self)
         arrays = {"X_train": self.X_train_, "y_train": self.y_train_}
         outs = []
         for j, o in enumerate(self.outputs_):
@@ -281,8 +313,10 @@ class GPRegressor(RegressorMixin, BaseEstimator):
             outs.append({"kernel": o.kernel.to_spec(), "mean": o.mean.to_spec(),
                          "noise_variance": o.noise_variance, "y_shift": o.y_shift,
                          "y_scale": o.y_scale, "lml": o.post.lml})
+        params = {k: v for k, v in json_params(self).items()
+                  if k not in ("n_inducing", "inducing")}  # exact files as before
         meta = {"estimator": "GPRegressor", "state_version": STATE_VERSION, "outputs": outs,
-                "params": json_params(self), "y_2d": bool(self.y_train_.ndim == 2)}
+                "params": params, "y_2d": bool(self.y_train_.ndim == 2)}
         return arrays, meta
 
     @classmethod
@@ -296,6 +330,8 @@ class GPRegressor(RegressorMixin, BaseEstimator):
             hyperparameter that is not finite or out of range, arrays of the wrong shapes or
             with non-finite values, or more than ``MAX_GP_TRAIN`` training points.
         """
+        if isinstance(meta, dict) and meta.get("sparse"):  # gp/sparse_regression.py
+            return sparse.from_state(cls, arrays, meta)
         check_regressor_state(shapes_of(arrays), meta)
         for name, a in arrays.items():
             if not np.all(np.isfinite(a)):
@@ -336,6 +372,22 @@ class GPRegressor(RegressorMixin, BaseEstimator):
             theta = np.concatenate([o.kernel.theta, noise, o.mean.theta])
         y = self.y_train_ if self.y_train_.ndim == 1 else self.y_train_[:, 0]
         y = (y - o.y_shift) / o.y_scale
+        if isinstance(o.post, sparse.SparsePosterior):  # the VFE bound and its gradient
+            lml, g = sparse.bound(self, np.asarray(theta, float), o, self.X_train_, y)
+            return (lml, g) if eval_gradient else lml
         lml, g = self._lml(np.asarray(theta, float), o.kernel, o.mean, self.X_train_, y,
                            eval_gradient)
         return (lml, g) if eval_gradient else lml
+
+    # -- sparse incremental update (gp/sparse_regression.py) ----------------------------------
+    def update(self, X_new, y_new) -> GPRegressor:
+        """Add labelled cases ``X_new`` (k, D), ``y_new`` (k,) or (k, K) to a fitted model
+        without refitting: hyperparameters (and the output standardisation) are kept.
+
+        A sparse model (``n_inducing`` set) adds the cases to its sufficient statistics (a
+        rank-k update of the M x M ``K_uf K_fu``, O(k M^2 + M^3)) with the same inducing inputs:
+        it then equals a fit on the union with these hyperparameters and inducing inputs.
+        """
+        if self.n_inducing is not None:
+            return sparse.update_estimator(self, X_new, y_new)
+        raise NotImplementedError("update of an exact GPRegressor: refit on the union")
