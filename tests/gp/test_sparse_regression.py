@@ -73,8 +73,11 @@ def test_bound_is_below_exact_lml_and_accurate_with_few_inducing(rng):
     sv = GPRegressor(kernel=_kernel(), noise_variance=0.05, n_inducing=30,
                      random_state=0).fit(X, y)
     assert sv.outputs_[0].post.Z.shape == (30, 2)
-    # Titsias (2009): the bound at the sparse optimum is below the exact LML at the exact one
-    assert sv.log_marginal_likelihood_value_ <= ex.log_marginal_likelihood_value_ + 1e-6
+    # Titsias (2009): the bound is below the exact LML at the same hyperparameters
+    o = sv.outputs_[0]
+    theta = np.concatenate([o.kernel.theta, [np.log(o.noise_variance)]])
+    assert sv.log_marginal_likelihood_value_ <= ex.log_marginal_likelihood(theta) + 1e-9
+    assert sv.log_marginal_likelihood_value_ > ex.log_marginal_likelihood(theta) - 5.0
     rmse_ex = np.sqrt(np.mean((ex.predict(Xt) - truth) ** 2))
     rmse_sv = np.sqrt(np.mean((sv.predict(Xt) - truth) ** 2))
     assert rmse_sv < 1.1 * rmse_ex + 0.01
@@ -100,7 +103,7 @@ def test_state_round_trip_and_clone(rng):
     _, m_ex = GPRegressor(kernel=_kernel(), optimizer=None).fit(X, y).to_state()
     assert "n_inducing" not in m_ex["params"]
     bad = dict(arrays)
-    bad["S_0"] = bad["S_0"][:-1]
+    bad["Sw_0"] = bad["Sw_0"][:-1]
     with pytest.raises(InputError, match="inconsistent shapes"):
         GPRegressor.from_state(bad, meta)
 

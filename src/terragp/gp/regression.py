@@ -51,7 +51,7 @@ class RegressionOutput:
     kernel: Kernel
     mean: Mean
     noise_variance: float
-    post: inf.ExactPosterior | sparse.SparsePosterior
+    post: Any  # inf.ExactPosterior, or sparse.SparsePosterior with n_inducing
     y_shift: float
     y_scale: float
 
@@ -227,9 +227,9 @@ class GPRegressor(RegressorMixin, BaseEstimator):
                 Xs = X[sl]
                 with np.errstate(over="ignore", invalid="ignore"):  # checked below
                     if isinstance(o.post, sparse.SparsePosterior):
-                        mu, v = sparse.sparse_predict(o.post, o.kernel, o.mean, Xs,
-                                                      None if want_var else 0)
-                        v = v if want_var else None
+                        mu, vs = sparse.sparse_predict(o.post, o.kernel, o.mean, Xs,
+                                                       None if want_var else 0)
+                        v = vs if want_var else None
                     else:
                         mu, v = inf.exact_predict(o.post, o.kernel(self.X_train_, Xs),
                                                   o.kernel.diag(Xs), o.mean(Xs),

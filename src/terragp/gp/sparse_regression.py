@@ -22,8 +22,9 @@ term vanishes (a test checks it).
 
 Everything costs O(n m^2) time and O(n m) memory (never an n x n matrix): the training data enter
 only through the sufficient statistics ``S = K_uf K_fu``, ``b = K_uf r`` (``r = y - m``),
-``r^T r``, ``tr K_ff`` and ``n`` (:class:`SparsePosterior`), which is also what makes the
-incremental update (:func:`sparse_update`) a rank-k update of ``S`` and ``b``.
+``r^T r``, ``tr K_ff`` and ``n`` (:class:`SparsePosterior`, kept whitened by ``K_uu``'s
+factor), which is also what makes the incremental update (:func:`sparse_update`) a rank-k
+update of ``S`` and ``b``.
 
 The gradient of ``F`` (derived in the comments of :func:`sparse_lml_gradient`) needs the kernel's
 derivatives of the cross-covariance ``K_uf``; the core kernels only give ``dK(X, X)``, so it is
@@ -52,6 +53,7 @@ __all__ = [
     "SparsePosterior",
     "check_n_inducing",
     "sparse_lml_gradient",
+    "sparse_loo_mean",
     "sparse_posterior",
     "sparse_predict",
     "sparse_update",
@@ -88,27 +90,27 @@ class SparsePosterior:
     ----------
     Z : ndarray (m, d)
         Inducing inputs.
-    S, b : ndarray (m, m), (m,)
-        ``K_uf K_fu`` and ``K_uf (y - m)``.
+    Sw, bw : ndarray (m, m), (m,)
+        Whitened statistics ``Luu^-1 K_uf K_fu Luu^-T`` and ``Luu^-1 K_uf (y - m)``.
     rr, tr_kff : float
         ``(y - m)^T (y - m)`` and ``tr K_ff``.
     n : int
         Training cases summarised.
     noise_variance : float
     Luu, LB : ndarray (m, m)
-        Lower factors of ``K_uu + jitter I`` and ``B = I + Luu^-1 S Luu^-T / s2``
-        (``Sigma = Luu B Luu^T``).
+        Lower factors of ``K_uu + jitter I`` and ``B = I + Sw / s2``
+        (``Sigma = K_uu + K_uf K_fu / s2 = Luu B Luu^T``).
     w : ndarray (m,)
         Mean weights, ``Sigma^-1 b / s2`` (``mu* = m(x*) + k_*u w``).
     V : ndarray (m, m)
-        ``Luu^-T (B^-1 - I) Luu^-1 = Sigma^-1 - K_uu^-1``: ``var* = k** + k_*u V k_u*``.
+        ``Sigma^-1 - K_uu^-1``: ``var* = k** + k_*u V k_u*``.
     lml : float
         The bound ``F``.
     """
 
     Z: np.ndarray
-    S: np.ndarray
-    b: np.ndarray
+    Sw: np.ndarray
+    bw: np.ndarray
     rr: float
     tr_kff: float
     n: int
@@ -133,53 +135,55 @@ def _kuu_factor(kernel: Kernel, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return Kuu, L
 
 
-def _statistics(kernel: Kernel, mean: Mean, X: np.ndarray, y: np.ndarray, Z: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """``S = K_uf K_fu``, ``b = K_uf r``, ``r^T r`` and ``tr K_ff`` in row blocks (O(n m^2))."""
+def _statistics(kernel: Kernel, mean: Mean, X: np.ndarray, y: np.ndarray, Z: np.ndarray,
+                Luu: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Whitened statistics ``Sw = Luu^-1 K_uf K_fu Luu^-T``, ``bw = Luu^-1 K_uf r``, ``r^T r``
+    and ``tr K_ff``, in row blocks (O(n m^2)). Whitening each block (``A_c = Luu^-1 K_uc``)
+    before the sum keeps ``Sw`` positive semidefinite to rounding (GPflow's SGPR does the same):
+    the unwhitened ``S`` loses ``B = I + Sw / s2`` to rounding when ``K_uu`` is ill-conditioned.
+    """
     m = Z.shape[0]
-    S = np.zeros((m, m))
-    b = np.zeros(m)
+    Sw = np.zeros((m, m))
+    bw = np.zeros(m)
     rr = 0.0
     step = _chunk_rows(m)
     for i in range(0, X.shape[0], step):
         Xc = X[i:i + step]
-        Kuf = kernel(Z, Xc)
+        A = solve_lower(Luu, kernel(Z, Xc))
         r = y[i:i + step] - mean(Xc)
-        S += Kuf @ Kuf.T
-        b += Kuf @ r
+        Sw += A @ A.T
+        bw += A @ r
         rr += float(r @ r)
-    return S, b, rr, float(np.sum(kernel.diag(X)))
+    return Sw, bw, rr, float(np.sum(kernel.diag(X)))
 
 
-def posterior_from_statistics(kernel: Kernel, Z: np.ndarray, S: np.ndarray, b: np.ndarray,
-                              rr: float, tr_kff: float, n: int, noise_variance: float
-                              ) -> SparsePosterior:
+def posterior_from_statistics(kernel: Kernel, Z: np.ndarray, Luu: np.ndarray, Sw: np.ndarray,
+                              bw: np.ndarray, rr: float, tr_kff: float, n: int,
+                              noise_variance: float) -> SparsePosterior:
     """Factor the m x m system and evaluate the bound (Titsias 2009, eq. 9) from the statistics.
 
-    With ``A = Luu^-1 K_uf / s`` (``s^2 = s2``), ``B = I + A A^T`` and ``c = LB^-1 A r / s``:
-    ``log N(y | m, Q + s2 I) = -n/2 log 2 pi - sum log diag LB - n/2 log s2 - r^T r / (2 s2)
-    + c^T c / 2`` (matrix determinant and inversion lemmas) and
-    ``tr(K_ff - Q) / s2 = tr K_ff / s2 - tr(A A^T)``.
+    With ``A = Luu^-1 K_uf / s`` (``s^2 = s2``), ``B = I + A A^T = I + Sw / s2`` and
+    ``c = LB^-1 A r / s = LB^-1 bw / s2`` (matrix determinant and inversion lemmas, RW eqs.
+    A.9-A.10): ``log N(y | m, Q + s2 I) = -n/2 log 2 pi - sum log diag LB - n/2 log s2
+    - r^T r / (2 s2) + c^T c / 2`` and ``tr(K_ff - Q) / s2 = tr K_ff / s2 - tr(Sw) / s2``.
     """
     s2 = float(noise_variance)
     if not s2 > 0:
         raise InputError(f"a sparse GP needs a positive noise variance, got {s2}")
-    _, Luu = _kuu_factor(kernel, Z)
     m = Z.shape[0]
-    AAT = solve_lower(Luu, solve_lower(Luu, S).T) / s2  # Luu^-1 S Luu^-T / s2 (S symmetric)
-    AAT = 0.5 * (AAT + AAT.T)
-    Bm = AAT + np.eye(m)
+    Bm = Sw / s2
+    Bm = 0.5 * (Bm + Bm.T)
+    Bm[np.diag_indices(m)] += 1.0
     LB, _ = cholesky(Bm, what="I + A A^T (sparse GP)")
-    c = solve_lower(LB, solve_lower(Luu, b)) / s2
+    c = solve_lower(LB, bw) / s2
     lml = (-0.5 * n * _LOG2PI - float(np.sum(np.log(np.diagonal(LB))))
            - 0.5 * n * math.log(s2) - 0.5 * rr / s2 + 0.5 * float(c @ c)
-           - 0.5 * tr_kff / s2 + 0.5 * float(np.trace(AAT)))
-    w = solve_upper(Luu, solve_upper(LB, c))  # Sigma^-1 b / s2
-    LBinv = solve_lower(LB, np.eye(m))
-    Binv_I = LBinv.T @ LBinv - np.eye(m)
-    Luinv = solve_lower(Luu, np.eye(m))
-    V = Luinv.T @ Binv_I @ Luinv
-    return SparsePosterior(Z=Z, S=S, b=b, rr=float(rr), tr_kff=float(tr_kff), n=int(n),
+           - 0.5 * (tr_kff - float(np.trace(Sw))) / s2)
+    w = solve_upper(Luu, solve_upper(LB, c))  # Sigma^-1 K_uf r / s2
+    Li = solve_lower(Luu, np.eye(m))  # Luu^-1
+    LBi = solve_lower(LB, Li)  # LB^-1 Luu^-1
+    V = LBi.T @ LBi - Li.T @ Li  # Sigma^-1 - K_uu^-1
+    return SparsePosterior(Z=Z, Sw=Sw, bw=bw, rr=float(rr), tr_kff=float(tr_kff), n=int(n),
                            noise_variance=s2, Luu=Luu, LB=LB, w=w, V=0.5 * (V + V.T),
                            lml=float(lml))
 
@@ -187,18 +191,19 @@ def posterior_from_statistics(kernel: Kernel, Z: np.ndarray, S: np.ndarray, b: n
 def sparse_posterior(kernel: Kernel, mean: Mean, X: np.ndarray, y: np.ndarray, Z: np.ndarray,
                      noise_variance: float) -> SparsePosterior:
     """The VFE posterior of ``y`` (n,) at ``X`` (n, d) with inducing inputs ``Z`` (m, d)."""
-    S, b, rr, tr = _statistics(kernel, mean, X, y, Z)
-    return posterior_from_statistics(kernel, Z, S, b, rr, tr, X.shape[0], noise_variance)
+    _, Luu = _kuu_factor(kernel, Z)
+    Sw, bw, rr, tr = _statistics(kernel, mean, X, y, Z, Luu)
+    return posterior_from_statistics(kernel, Z, Luu, Sw, bw, rr, tr, X.shape[0], noise_variance)
 
 
 def sparse_update(post: SparsePosterior, kernel: Kernel, mean: Mean, X_new: np.ndarray,
                   y_new: np.ndarray) -> SparsePosterior:
-    """Add ``k`` cases: a rank-k update of ``S`` and ``b`` (O(k m^2)), then the m x m factors
-    again (O(m^3)); the same hyperparameters and inducing inputs. Equal to a refit on the union
-    (up to rounding): the statistics are sums over the cases."""
-    S, b, rr, tr = _statistics(kernel, mean, X_new, y_new, post.Z)
-    return posterior_from_statistics(kernel, post.Z, post.S + S, post.b + b, post.rr + rr,
-                                     post.tr_kff + tr, post.n + X_new.shape[0],
+    """Add ``k`` cases: a rank-k update of ``Sw`` and ``bw`` (O(k m^2)), then the m x m factor
+    of ``B`` again (O(m^3)); the same hyperparameters and inducing inputs. Equal to a refit on
+    the union (up to rounding): the statistics are sums over the cases."""
+    Sw, bw, rr, tr = _statistics(kernel, mean, X_new, y_new, post.Z, post.Luu)
+    return posterior_from_statistics(kernel, post.Z, post.Luu, post.Sw + Sw, post.bw + bw,
+                                     post.rr + rr, post.tr_kff + tr, post.n + X_new.shape[0],
                                      post.noise_variance)
 
 
@@ -241,12 +246,10 @@ def sparse_lml_gradient(kernel: Kernel, mean: Mean, X: np.ndarray, y: np.ndarray
     m = Z.shape[0]
     post = sparse_posterior(kernel, mean, X, y, Z, s2)
     w = post.w
-    Luinv = solve_lower(post.Luu, np.eye(m))
-    Kuu_inv = Luinv.T @ Luinv
-    Sig_inv = post.V + Kuu_inv  # V = Sigma^-1 - K_uu^-1
-    M_kf = (Kuu_inv - Sig_inv) / s2  # dF/dK_uf = w v^T + M_kf K_uf
-    G_uu = -0.5 * (np.outer(w, w) - Kuu_inv + Sig_inv) \
-        - 0.5 / s2 * (Kuu_inv @ post.S @ Kuu_inv)
+    Li = solve_lower(post.Luu, np.eye(m))
+    M_kf = -post.V / s2  # dF/dK_uf = w v^T + (K_uu^-1 - Sigma^-1) K_uf / s2
+    # K_uu^-1 S K_uu^-1 = Luu^-T Sw Luu^-1
+    G_uu = -0.5 * (np.outer(w, w) + post.V) - 0.5 / s2 * (Li.T @ post.Sw @ Li)
     G_uu = 0.5 * (G_uu + G_uu.T)
     i_max = int(np.argmax(kernel.diag(Z)))  # where the jitter's scale comes from
     nk = kernel.n_dims
@@ -274,8 +277,10 @@ def sparse_lml_gradient(kernel: Kernel, mean: Mean, X: np.ndarray, y: np.ndarray
         del Kst
     grads = [gk]
     if noise_is_free:
-        tr_Cinv = n / s2 - float(np.sum(Sig_inv * post.S)) / s2 ** 2
-        tr_gap = post.tr_kff - float(np.sum(Kuu_inv * post.S))  # tr(K_ff - Q)
+        LBi = solve_lower(post.LB, np.eye(m))
+        # tr(Sigma^-1 S) = tr(B^-1 Sw); tr Q = tr Sw
+        tr_Cinv = n / s2 - float(np.sum((LBi.T @ LBi) * post.Sw)) / s2 ** 2
+        tr_gap = post.tr_kff - float(np.trace(post.Sw))  # tr(K_ff - Q)
         dF_ds2 = 0.5 * (vv - tr_Cinv) + 0.5 * tr_gap / s2 ** 2
         grads.append(np.array([s2 * dF_ds2]))  # d / d log s2
     grads.append(gm)
@@ -294,20 +299,20 @@ def inducing_inputs(est: GPRegressor, X: np.ndarray, kernel: Kernel,
         if Z.shape[1] != X.shape[1]:
             raise InputError(f"inducing inputs have {Z.shape[1]} features, X has {X.shape[1]}")
         return Z.copy()
-    idx = select_inducing(X, int(est.n_inducing), method=est.inducing, kernel=kernel,
+    idx = select_inducing(X, int(est.n_inducing or 0), method=est.inducing, kernel=kernel,
                           random_state=int(rng.integers(2**31)))
     return X[np.sort(idx)].copy()
 
 
 def sparse_state_arrays(outputs: list) -> dict[str, np.ndarray]:
-    """The arrays of a sparse regressor's state: per output ``Z``, ``S``, ``b`` and
+    """The arrays of a sparse regressor's state: per output ``Z``, ``Sw``, ``bw`` and
     ``stats = [rr, tr_kff, n]`` (the factors are recomputed on loading)."""
     arrays: dict[str, np.ndarray] = {}
     for j, o in enumerate(outputs):
         p = o.post
         arrays[f"Z_{j}"] = p.Z
-        arrays[f"S_{j}"] = p.S
-        arrays[f"b_{j}"] = p.b
+        arrays[f"Sw_{j}"] = p.Sw
+        arrays[f"bw_{j}"] = p.bw
         arrays[f"stats_{j}"] = np.array([p.rr, p.tr_kff, float(p.n)])
     return arrays
 
@@ -316,7 +321,7 @@ def check_sparse_state(arrays: dict[str, np.ndarray], n_outputs: int, d: int) ->
     """Shapes and values of a sparse state's arrays (an :class:`InputError` saying which)."""
     want = set()
     for j in range(n_outputs):
-        names = [f"Z_{j}", f"S_{j}", f"b_{j}", f"stats_{j}"]
+        names = [f"Z_{j}", f"Sw_{j}", f"bw_{j}", f"stats_{j}"]
         want.update(names)
         for nm in names:
             if nm not in arrays:
@@ -329,7 +334,7 @@ def check_sparse_state(arrays: dict[str, np.ndarray], n_outputs: int, d: int) ->
             raise InputError(f"sparse GP state: array 'Z_{j}' has shape {Z.shape}, expected "
                              f"(m, {d}) with 1 <= m <= 20000")
         m = Z.shape[0]
-        if np.shape(arrays[f"S_{j}"]) != (m, m) or np.shape(arrays[f"b_{j}"]) != (m,) \
+        if np.shape(arrays[f"Sw_{j}"]) != (m, m) or np.shape(arrays[f"bw_{j}"]) != (m,) \
                 or np.shape(arrays[f"stats_{j}"]) != (3,):
             raise InputError(f"sparse GP state: arrays of output {j} have inconsistent shapes")
         st = np.asarray(arrays[f"stats_{j}"])
@@ -469,9 +474,10 @@ def from_state(cls: type, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -
         k = Kernel.from_spec(spec["kernel"])
         mu = Mean.from_spec(spec["mean"])
         st = np.asarray(arrays[f"stats_{j}"], dtype=float)
+        Zj = np.asarray(arrays[f"Z_{j}"], dtype=float)
         post = posterior_from_statistics(
-            k, np.asarray(arrays[f"Z_{j}"], dtype=float), np.asarray(arrays[f"S_{j}"], float),
-            np.asarray(arrays[f"b_{j}"], dtype=float), float(st[0]), float(st[1]), int(st[2]),
+            k, Zj, _kuu_factor(k, Zj)[1], np.asarray(arrays[f"Sw_{j}"], float),
+            np.asarray(arrays[f"bw_{j}"], dtype=float), float(st[0]), float(st[1]), int(st[2]),
             float(spec["noise_variance"]))
         outs.append(RegressionOutput(k, mu, float(spec["noise_variance"]), post,
                                      float(spec["y_shift"]), float(spec["y_scale"])))
@@ -485,3 +491,22 @@ def from_state(cls: type, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -
     est.log_marginal_likelihood_value_ = (outs[0].post.lml if len(outs) == 1
                                           else float(sum(o.post.lml for o in outs)))
     return est
+
+
+def sparse_loo_mean(post: SparsePosterior, kernel: Kernel, mean: Mean, X: np.ndarray,
+                    y: np.ndarray) -> np.ndarray:
+    """Leave-one-out predictive means at the training cases under the sparse model's prior
+    ``C = Q + s2 I`` (RW eq. 5.12 with ``C`` for ``K_y``): ``mu_-i = y_i - [C^-1 r]_i /
+    [C^-1]_ii``, ``C^-1 = I / s2 - K_fu Sigma^-1 K_uf / s2^2`` (O(n m^2))."""
+    s2 = post.noise_variance
+    out = np.empty(X.shape[0])
+    step = _chunk_rows(post.Z.shape[0])
+    for i in range(0, X.shape[0], step):
+        Xc = X[i:i + step]
+        Kuf = kernel(post.Z, Xc)
+        r = y[i:i + step] - mean(Xc)
+        Cr = (r - Kuf.T @ post.w) / s2
+        G = solve_lower(post.LB, solve_lower(post.Luu, Kuf))  # Sigma^-1 = Luu^-T B^-1 Luu^-1
+        Cdiag = 1.0 / s2 - np.einsum("ij,ij->j", G, G) / s2 ** 2
+        out[i:i + step] = y[i:i + step] - Cr / Cdiag
+    return out

@@ -158,14 +158,24 @@ class GPVelocityModel:
         ARD squared exponential (seed 001) or ``c (sigma_0^2 + x . x')`` (RW eq. 4.17, Bayesian
         linear regression on the standardised inputs).
     random_state : numpy Generator, int or None
+    n_inducing : int or None
+        None: the final GPs are exact (seed 001). An integer ``M``: they are sparse (VFE,
+        :mod:`terragp.gp.sparse_regression`) with ``M`` inducing inputs chosen by k-means++
+        among the ``n_max`` cases, the same hyperparameters (found as above): a prediction then
+        costs O(M) per mean and O(M^2) per variance instead of O(n_max) and O(n_max^2).
     """
 
     def __init__(self, name: str = "model", n_max: int = 1500, n_hyper: int = 200,
                  maxiter: int = 40, random_state: RNGLike = 0, n_restarts: int = 0,
                  prior: GPVelocityModel | KinematicVelocityModel | None = None,
-                 kernel: str = "se") -> None:
+                 kernel: str = "se", n_inducing: int | None = None) -> None:
         if kernel not in _KERNELS:
             raise InputError(f"unknown velocity kernel {kernel!r}; use one of {_KERNELS}")
+        if n_inducing is not None:
+            from terragp.gp.sparse_regression import check_n_inducing
+
+            check_n_inducing(n_inducing, "kmeans++")
+        self.n_inducing = None if n_inducing is None else int(n_inducing)
         self.name = name
         self.kernel = kernel
         self.maxiter = int(maxiter)
@@ -232,7 +242,7 @@ class GPVelocityModel:
             assert best is not None
             final = GPRegressor(kernel=best.kernel_, noise_variance=_noise_of(best),
                                 noise_variance_bounds=_NOISE_BOUNDS, optimizer=None,
-                                random_state=0)
+                                random_state=0, n_inducing=self.n_inducing)
             final.fit(Xs, Ys[:, k])
             self.models_.append(final)
         self.noise_var_ = np.array([_noise_of(m) for m in self.models_]) * self.y_scaler_.scale**2
@@ -274,6 +284,8 @@ class GPVelocityModel:
                       "n_hyper": self.n_hyper, "maxiter": self.maxiter,
                       "n_restarts": self.n_restarts, "kernel": self.kernel,
                       "range_margin": float(self.range_.margin), "gp": {}}
+        if self.n_inducing is not None:  # sparse GPs (files of exact models as before)
+            meta["n_inducing"] = self.n_inducing
         for out, reg in zip(_VELOCITY_OUTPUTS, self.models_, strict=True):
             a, m = reg.to_state()
             arrays.update({f"{out}__{k}": v for k, v in a.items()})
@@ -318,7 +330,8 @@ class GPVelocityModel:
             m = cls(str(name if name is not None else meta.get("name", "model")),
                     n_max=int(meta["n_max"]), n_hyper=int(meta["n_hyper"]),
                     maxiter=int(meta["maxiter"]), n_restarts=int(meta.get("n_restarts", 0)),
-                    prior=prior, kernel=str(meta.get("kernel", "se")))
+                    prior=prior, kernel=str(meta.get("kernel", "se")),
+                    n_inducing=meta.get("n_inducing"))
             m.x_scaler_ = _Scaler(np.asarray(arrays["x_mean"], dtype=float),
                                   np.asarray(arrays["x_scale"], dtype=float))
             m.y_scaler_ = _Scaler(np.asarray(arrays["y_mean"], dtype=float),
@@ -342,10 +355,17 @@ class GPVelocityModel:
         prior's mean."""
         from scipy.linalg import solve_triangular
 
+        from terragp.gp.sparse_regression import SparsePosterior, sparse_loo_mean
+
         Xs = self.models_[0].X_train_
         mean, _ = self._prior(Xs * self.x_scaler_.scale + self.x_scaler_.mean, 0)
         for k, reg in enumerate(self.models_):
             post = reg.outputs_[0].post
+            if isinstance(post, SparsePosterior):  # under the sparse model's prior Q + s2 I
+                o = reg.outputs_[0]
+                mu = sparse_loo_mean(post, o.kernel, o.mean, Xs, reg.y_train_)
+                mean[:, k] += mu * self.y_scaler_.scale[k] + self.y_scaler_.mean[k]
+                continue
             Linv = solve_triangular(post.L, np.eye(post.L.shape[0]), lower=True)
             mu = reg.y_train_ - post.alpha / np.sum(Linv**2, axis=0)
             mean[:, k] += mu * self.y_scaler_.scale[k] + self.y_scaler_.mean[k]

@@ -34,6 +34,7 @@ def fit_terrain_models(
     n_restarts: int | None = None,
     maxiter: int = 40,
     kernel: str = "se",
+    n_inducing: int | None = None,
 ) -> dict[str, GPVelocityModel | SVRVelocityModel]:
     """Fit one velocity model per terrain from ``{terrain: (X, Y)}``.
 
@@ -61,6 +62,8 @@ def fit_terrain_models(
         L-BFGS-B iterations per start.
     kernel : {"se", "linear"}
         Covariance of the GPs (:class:`GPVelocityModel`).
+    n_inducing : int, optional
+        Sparse GPs with this many inducing inputs (:class:`GPVelocityModel`); None: exact.
 
     Raises
     ------
@@ -85,10 +88,12 @@ def fit_terrain_models(
     if kind == "hierarchical":
         return dict(fit_hierarchical_models(datasets, n_max=n_max, n_hyper=n_hyper,
                                             random_state=random_state, n_restarts=n_restarts,
-                                            maxiter=maxiter, kernel=kernel)[1])
+                                            maxiter=maxiter, kernel=kernel,
+                                            n_inducing=n_inducing)[1])
     gen = as_generator(random_state)
     out: dict[str, GPVelocityModel | SVRVelocityModel] = {}
     settings: dict[str, Any] = {"n_max": n_max, "maxiter": maxiter, "kernel": kernel,
+                "n_inducing": n_inducing,
                 "n_hyper": 200 if n_hyper is None else int(n_hyper),
                 "n_restarts": 0 if n_restarts is None else int(n_restarts)}
     for name, (X, Y) in progress(list(datasets.items()), f"fit {kind} velocity models"):
@@ -103,7 +108,7 @@ def fit_terrain_models(
 def fit_hierarchical_models(
     datasets: dict[str, tuple[np.ndarray, np.ndarray]], n_max: int = 1500,
     n_hyper: int | None = None, random_state: RNGLike = 0, n_restarts: int | None = None,
-    maxiter: int = 40, kernel: str = "se",
+    maxiter: int = 40, kernel: str = "se", n_inducing: int | None = None,
 ) -> tuple[GPVelocityModel, dict[str, GPVelocityModel]]:
     """The pooled model of all terrains and each terrain's residual model over it.
 
@@ -123,6 +128,7 @@ def fit_hierarchical_models(
     if not datasets:
         raise InputError("no terrain training data given")
     settings: dict[str, Any] = {"n_max": n_max, "maxiter": maxiter, "kernel": kernel,
+                "n_inducing": n_inducing,
                 "n_hyper": 500 if n_hyper is None else int(n_hyper),
                 "n_restarts": 2 if n_restarts is None else int(n_restarts)}
     gen = as_generator(random_state)
@@ -160,8 +166,8 @@ def fit_hierarchical_models(
 
 def fit_pooled_model(datasets: dict[str, tuple[np.ndarray, np.ndarray]], n_max: int = 1500,
                      n_hyper: int = 500, random_state: RNGLike = 0, n_restarts: int = 2,
-                     maxiter: int = 40, name: str = "pooled", kernel: str = "se"
-                     ) -> GPVelocityModel:
+                     maxiter: int = 40, name: str = "pooled", kernel: str = "se",
+                     n_inducing: int | None = None) -> GPVelocityModel:
     """One GP velocity model on the cases of all terrains together (what they share); an
     :class:`InputError` when they hold fewer than :data:`MIN_CASES` cases in all."""
     from terragp.motion.velocity import GPVelocityModel
@@ -173,5 +179,6 @@ def fit_pooled_model(datasets: dict[str, tuple[np.ndarray, np.ndarray]], n_max: 
         raise InputError(f"the terrains hold {n} training cases in all; at least {MIN_CASES} are "
                          "needed: record training drives")
     return GPVelocityModel(name, n_max=n_max, n_hyper=n_hyper, maxiter=maxiter, kernel=kernel,
-                           n_restarts=n_restarts, random_state=random_state).fit(
+                           n_restarts=n_restarts, random_state=random_state,
+                           n_inducing=n_inducing).fit(
         np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts]))

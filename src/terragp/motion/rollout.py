@@ -1,0 +1,430 @@
+"""Batched open-loop prediction: many candidate command sequences at once (what an MPC planner
+needs), and the vectorised command step of the streaming pipeline.
+
+:func:`rollout` propagates ``B`` command sequences of ``T`` steps through the same augmented
+UKF step as :func:`terragp.motion.pipeline.velocity_step` (``noise="augmented"``; sigma points
+of the state ``[x, y, theta, v_prev, omega_prev]`` augmented with the GP's standard-normal
+noise, van der Merwe 2004 eqs. 3.163-3.166), all sequences in one set of array operations per
+step: the ``2 (5 + 2) + 1 = 15`` sigma points of the ``B`` beliefs are stacked, the velocity
+GPs are evaluated at the ``11 B`` distinct states (the four noise points share the mean's state),
+their predictive variance at the ``B`` means, and the unscented mean and covariance are batched
+contractions.
+
+The velocity models are *compiled* (:func:`compile_velocity`) into flat arrays: per GP of the
+model and of its prior chain (a residual GP over the pooled model, :mod:`terragp.motion.
+velocity`) the input scaling, the inducing (sparse) or training (exact) inputs, the mean
+weights and the variance operator. An ARD squared exponential GP then costs one matrix product
+and one ``exp`` per (point, inducing input); a linear-kernel GP (RW eq. 4.17) collapses to a
+weight vector and a 7 x 7 matrix (its mean and variance are linear and quadratic in
+``[1, x]``), O(1) in the training set. Models the compiler does not know (the SVR baseline) are
+evaluated through their ``predict``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from terragp._geometry import wrap_angle
+from terragp.errors import InputError
+from terragp.filters import ukf
+
+__all__ = ["CompiledVelocity", "RolloutResult", "compile_velocity", "rollout", "ukf_step"]
+
+_N_STATE = 5
+_N_AUG = 7
+#: sigma-point rows whose state is the mean's: the noise points (block-diagonal covariance)
+_NOISE_ROWS = np.array([1 + 5, 1 + 6, 8 + 5, 8 + 6])
+_STATE_ROWS = np.array([0, 1, 2, 3, 4, 5, 8, 9, 10, 11, 12])
+_WM, _WC, _LAM = ukf.SigmaPointParams().weights(_N_AUG)
+
+
+@dataclass
+class _SETerm:
+    """``amp exp(-|(u - shift) * inv - Zt|^2 / 2)`` against ``m`` inputs, output ``k``."""
+
+    k: int
+    shift: np.ndarray  # (6,)
+    inv: np.ndarray  # (6,)
+    Zt: np.ndarray  # (m, 6)
+    z2: np.ndarray  # (m,)
+    amp: float
+    w: np.ndarray  # (m,) mean weights (times the output scale)
+    const: float  # added to the mean
+    var_scale: float  # output scale squared
+    V: np.ndarray | None  # sparse: var = amp + k V k
+    L: np.ndarray | None  # exact: var = amp - |L^-1 k|^2
+
+    def kernel(self, U: np.ndarray) -> np.ndarray:
+        X = (U - self.shift) * self.inv
+        D = X @ self.Zt.T
+        D *= 2.0
+        D -= np.einsum("ij,ij->i", X, X)[:, None]
+        D -= self.z2[None, :]
+        D *= 0.5
+        np.exp(D, out=D)
+        D *= self.amp
+        return D
+
+    def mean(self, K: np.ndarray) -> np.ndarray:
+        return K @ self.w + self.const
+
+    def var(self, K: np.ndarray) -> np.ndarray:
+        if self.V is not None:
+            v = self.amp + np.einsum("ij,ij->i", K @ self.V, K)
+        else:
+            from scipy.linalg import solve_triangular
+
+            A = solve_triangular(self.L, K.T, lower=True, check_finite=False)
+            v = self.amp - np.einsum("ij,ij->j", A, A)
+        return np.maximum(v, 0.0) * self.var_scale
+
+
+@dataclass
+class _LinearTerm:
+    """A linear-kernel GP: mean ``phi . a``, latent variance ``phi^T G phi`` with
+    ``phi = [1, (u - shift) * inv]`` (exact or sparse alike)."""
+
+    k: int
+    shift: np.ndarray
+    inv: np.ndarray
+    a: np.ndarray  # (7,)
+    G: np.ndarray  # (7, 7)
+
+    def features(self, U: np.ndarray) -> np.ndarray:
+        out = np.empty((U.shape[0], 7))
+        out[:, 0] = 1.0
+        out[:, 1:] = (U - self.shift) * self.inv
+        return out
+
+
+@dataclass
+class _KinematicTerm:
+    track_width_m: float
+
+
+class CompiledVelocity:
+    """A velocity model as flat arrays: means (P, 2) at many inputs, variances at a few.
+
+    Built by :func:`compile_velocity`; ``predict(U, n_var)`` returns what
+    ``GPVelocityModel.predict_first_var`` does for ``n_var = 1`` (means at every row of ``U``
+    (P, 6), predictive variance -- latent plus noise -- at the first ``n_var`` rows).
+    """
+
+    def __init__(self, terms: list[Any], noise_var: np.ndarray, model: Any = None,
+                 mixture: list[tuple[float, CompiledVelocity]] | None = None) -> None:
+        self.terms = terms
+        self.noise_var = np.asarray(noise_var, dtype=float)
+        self.model = model  # a fallback model evaluated through its predict
+        self.mixture = mixture
+
+    def predict(self, U: np.ndarray, n_var: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.mixture is not None:  # belief-weighted mixture, moment matched
+            from terragp.motion.mixture import moment_match
+
+            parts = [c.predict(U, n_var) for _, c in self.mixture]
+            w = np.array([wk for wk, _ in self.mixture])
+            mean = np.tensordot(w, np.stack([p[0] for p in parts]), axes=1)
+            _, var = moment_match(w, np.stack([p[0][:n_var] for p in parts]),
+                                  np.stack([p[1] for p in parts]))
+            return mean, var
+        if self.model is not None:
+            mean = np.asarray(self.model.predict(U, check_range=False), dtype=float)
+            _, var = self.model.predict(U[:n_var], return_var=True, check_range=False)
+            return mean, np.asarray(var, dtype=float)
+        mean = np.zeros((U.shape[0], 2))
+        var = np.zeros((n_var, 2))
+        for t in self.terms:
+            if isinstance(t, _SETerm):
+                K = t.kernel(U)
+                mean[:, t.k] += t.mean(K)
+                var[:, t.k] += t.var(K[:n_var])
+            elif isinstance(t, _LinearTerm):
+                F = t.features(U)
+                mean[:, t.k] += F @ t.a
+                F0 = F[:n_var]
+                var[:, t.k] += np.maximum(np.einsum("ij,ij->i", F0 @ t.G, F0), 0.0)
+            else:  # the kinematic prior: the commands as achieved
+                mean[:, 0] += 0.5 * (U[:, 1] + U[:, 3])
+                mean[:, 1] += (U[:, 3] - U[:, 1]) / t.track_width_m
+        return mean, var + self.noise_var
+
+
+def _gp_term(reg: Any, k: int, xs: Any, ys: Any) -> Any:
+    """One output GP of a velocity model as a term, or None when its kernel is not
+    ``c * SE`` or ``c * DotProduct`` (with a zero mean)."""
+    from terragp.gp.kernels import ConstantKernel, DotProduct, Product, SquaredExponential
+    from terragp.gp.means import ZeroMean
+    from terragp.gp.sparse_regression import SparsePosterior
+
+    o = reg.outputs_[0]
+    kern = o.kernel
+    if not (isinstance(kern, Product) and isinstance(kern.k1, ConstantKernel)
+            and isinstance(o.mean, ZeroMean)):
+        return None
+    amp = float(kern.k1.constant_value)
+    sparse = isinstance(o.post, SparsePosterior)
+    Z = o.post.Z if sparse else reg.X_train_
+    w = o.post.w if sparse else o.post.alpha
+    scale = o.y_scale * ys.scale[k]  # GP units -> velocity units
+    const = o.y_shift * ys.scale[k] + ys.mean[k]
+    if isinstance(kern.k2, SquaredExponential):
+        ls = np.broadcast_to(np.asarray(kern.k2.length_scale, dtype=float), (6,))
+        Zt = Z / ls
+        return _SETerm(k, xs.mean.copy(), 1.0 / (xs.scale * ls), Zt,
+                       np.einsum("ij,ij->i", Zt, Zt), amp, w * scale, const, scale ** 2,
+                       o.post.V if sparse else None,
+                       None if sparse else np.asfortranarray(o.post.L))
+    if isinstance(kern.k2, DotProduct):
+        # k(x, z) = c (s0^2 + x . z) = c phi(x)^T D phi(z), phi = [1, x], D = diag(s0^2, 1..)
+        s0 = float(kern.k2.sigma_0)
+        Phi = np.column_stack([np.ones(Z.shape[0]), Z])  # (m, 7)
+        Dg = np.concatenate([[s0 ** 2], np.ones(6)]) * amp
+        a = Dg * (Phi.T @ w)  # mean = phi(x) . D Phi^T w
+        if sparse:  # var = k** + k V k = phi^T (D + D Phi^T V Phi D) phi
+            G = np.diag(Dg) + (Dg[:, None] * (Phi.T @ o.post.V @ Phi)) * Dg[None, :]
+        else:  # var = k** - |L^-1 k|^2 = phi^T (D - D Phi^T K_y^-1 Phi D) phi
+            from scipy.linalg import cho_solve
+
+            KiPhi = cho_solve((o.post.L, True), Phi)
+            G = np.diag(Dg) - (Dg[:, None] * (Phi.T @ KiPhi)) * Dg[None, :]
+        G = 0.5 * (G + G.T) * scale ** 2
+        a = a * scale
+        a[0] += const
+        return _LinearTerm(k, xs.mean.copy(), 1.0 / xs.scale, a, G)
+    return None
+
+
+def compile_velocity(model: Any) -> CompiledVelocity:
+    """Flatten a velocity model for batched evaluation (module docstring).
+
+    ``GPVelocityModel`` (exact or sparse GPs, any prior chain of GP and kinematic models),
+    ``KinematicVelocityModel`` and ``MixtureVelocityModel`` compile to arrays; any other model
+    with ``predict(X, return_var=..., check_range=...)`` is wrapped as it is.
+    """
+    from terragp.motion.mixture import MixtureVelocityModel
+    from terragp.motion.velocity import GPVelocityModel, KinematicVelocityModel
+
+    if isinstance(model, MixtureVelocityModel):
+        return CompiledVelocity([], np.zeros(2), mixture=[(float(w), compile_velocity(m))
+                                                          for w, m in model._used])
+    terms: list[Any] = []
+    noise = np.zeros(2)
+    cur: Any = model
+    first = True
+    while cur is not None:
+        if isinstance(cur, KinematicVelocityModel):
+            terms.append(_KinematicTerm(cur.track_width_m))
+            break
+        if not isinstance(cur, GPVelocityModel) or not hasattr(cur, "models_"):
+            return CompiledVelocity([], np.zeros(2), model=model)
+        for k, reg in enumerate(cur.models_):
+            t = _gp_term(reg, k, cur.x_scaler_, cur.y_scaler_)
+            if t is None:
+                return CompiledVelocity([], np.zeros(2), model=model)
+            terms.append(t)
+        if first:  # the prediction's noise is the outermost model's (prior: latent only)
+            noise = np.asarray(cur.noise_var_, dtype=float)
+            first = False
+        cur = cur.prior
+    return CompiledVelocity(terms, noise)
+
+
+def _compiled(model: Any) -> CompiledVelocity:
+    """The model's compiled form, cached on the model (recompiled when it was refitted)."""
+    if isinstance(model, CompiledVelocity):
+        return model
+    key = id(getattr(model, "models_", None))
+    cache = getattr(model, "_compiled_cache", None)
+    if cache is not None and cache[0] == key:
+        return cache[1]
+    c = compile_velocity(model)
+    try:
+        model._compiled_cache = (key, c)
+    except AttributeError:  # pragma: no cover - a model without a __dict__
+        pass
+    return c
+
+
+def _batched_chol(P: np.ndarray) -> np.ndarray:
+    """Lower factors of a stack of covariances; the UKF's jitter schedule for any that fails."""
+    P = 0.5 * (P + np.swapaxes(P, 1, 2))
+    try:
+        return np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        return np.stack([ukf._chol(p) for p in P])
+
+
+def ukf_step(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: np.ndarray | float,
+             model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One augmented UKF step of ``B`` beliefs at once.
+
+    Parameters
+    ----------
+    mean : ndarray (B, 5)
+        ``[x, y, theta, v_prev, omega_prev]``.
+    cov : ndarray (B, 5, 5)
+    cmd : ndarray (B, 4)
+        ``[l_{t-1}, l_t, r_{t-1}, r_t]`` (eq. 10).
+    dt : float or ndarray (B,)
+    model : velocity model or CompiledVelocity
+
+    Returns
+    -------
+    mean, cov : ndarray (B, 5), (B, 5, 5)
+    vw, var : ndarray (B, 2)
+        GP mean of ``(v, omega)`` at the belief's mean and its predictive variance there.
+    """
+    c = _compiled(model)
+    B = mean.shape[0]
+    Pa = np.zeros((B, _N_AUG, _N_AUG))
+    Pa[:, :_N_STATE, :_N_STATE] = cov
+    Pa[:, 5, 5] = Pa[:, 6, 6] = 1.0  # w ~ N(0, I)
+    S = _batched_chol((_N_AUG + _LAM) * Pa)  # eq. (3.164): columns of sqrt((n + lam) Pa)
+    ma = np.zeros((B, _N_AUG))
+    ma[:, :_N_STATE] = mean
+    St = np.swapaxes(S, 1, 2)
+    Xa = np.empty((B, 2 * _N_AUG + 1, _N_AUG))
+    Xa[:, 0] = ma
+    Xa[:, 1:_N_AUG + 1] = ma[:, None, :] + St
+    Xa[:, _N_AUG + 1:] = ma[:, None, :] - St
+    # eq. (10) inputs at the distinct states: the mean first (its variance is needed)
+    Xs = Xa[:, _STATE_ROWS, :_N_STATE]  # (B, 11, 5)
+    ns = _STATE_ROWS.size
+    U = np.empty((ns, B, 6))
+    U[:, :, :4] = cmd[None, :, :]
+    U[:, :, 4] = Xs[:, :, 3].T
+    U[:, :, 5] = Xs[:, :, 4].T
+    mu_all, var = c.predict(U.reshape(ns * B, 6), B)  # rows 0..B-1: the means
+    mu_all = mu_all.reshape(ns, B, 2)
+    vw = np.empty((B, 2 * _N_AUG + 1, 2))
+    vw[:, _STATE_ROWS] = np.swapaxes(mu_all, 0, 1)
+    vw[:, _NOISE_ROWS] = mu_all[0][:, None, :]
+    sd = np.sqrt(np.maximum(var, 1e-12))
+    vw += Xa[:, :, _N_STATE:] * sd[:, None, :]
+    # the unicycle kinematics of the step (pipeline._propagate), every sigma point
+    dtb = np.broadcast_to(np.asarray(dt, dtype=float), (B,))[:, None]
+    th = Xa[:, :, 2]
+    dth = vw[:, :, 1] * dtb
+    mid = th + 0.5 * dth
+    Y = np.empty((B, 2 * _N_AUG + 1, _N_STATE))
+    Y[:, :, 0] = Xa[:, :, 0] + vw[:, :, 0] * dtb * np.cos(mid)
+    Y[:, :, 1] = Xa[:, :, 1] + vw[:, :, 0] * dtb * np.sin(mid)
+    Y[:, :, 2] = th + dth
+    Y[:, :, 3:5] = vw
+    mu = np.einsum("s,bsi->bi", _WM, Y)
+    mu[:, 2] = np.arctan2(np.einsum("s,bs->b", _WM, np.sin(Y[:, :, 2])),
+                          np.einsum("s,bs->b", _WM, np.cos(Y[:, :, 2])))  # circular mean
+    d = Y - mu[:, None, :]
+    d[:, :, 2] = wrap_angle(d[:, :, 2])
+    P = np.einsum("bsi,bsj->bij", d * _WC[None, :, None], d)
+    mu[:, 2] = wrap_angle(mu[:, 2])
+    return mu, 0.5 * (P + np.swapaxes(P, 1, 2)), mu_all[0], var
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """Predicted beliefs of ``B`` command sequences after each of their ``T`` steps.
+
+    Attributes
+    ----------
+    mean : ndarray (B, T, 3)
+        ``x, y, theta`` (UKF mean).
+    cov : ndarray (B, T, 3, 3)
+    state_mean, state_cov : ndarray (B, T, 5), (B, T, 5, 5)
+        The full UKF state ``[x, y, theta, v_prev, omega_prev]``.
+    """
+
+    mean: np.ndarray
+    cov: np.ndarray
+    state_mean: np.ndarray
+    state_cov: np.ndarray
+
+
+def _velocity_model(model: Any, terrain: str | None) -> Any:
+    """A motion model file's terrain model (or, without a terrain, the prior mixture)."""
+    velocity = getattr(model, "velocity", None)
+    if not isinstance(velocity, Mapping):
+        if terrain is not None and isinstance(model, Mapping):
+            return model[terrain]
+        return model
+    if terrain is not None:
+        if terrain not in velocity:
+            raise InputError(f"unknown terrain {terrain!r}; the model knows {sorted(velocity)}")
+        return velocity[terrain]
+    from terragp.motion.mixture import MixtureVelocityModel
+
+    classes = [str(c) for c in model.classifier.classes_]
+    prior = getattr(model.classifier, "prior_", None)
+    belief = (np.full(len(classes), 1.0 / len(classes)) if prior is None
+              else np.asarray(prior, dtype=float))
+    return MixtureVelocityModel(velocity, classes, belief)
+
+
+def rollout(model: Any, commands: np.ndarray, state0: ukf.GaussianState | None = None,
+            dt: float | Sequence[float] | np.ndarray = 0.3, *, terrain: str | None = None,
+            previous_command: Sequence[float] | np.ndarray = (0.0, 0.0)) -> RolloutResult:
+    """Means and covariances of ``B`` candidate command sequences, propagated together.
+
+    The same prediction as :func:`terragp.motion.pipeline.predict_fixed` (augmented UKF,
+    ``noise="augmented"``) of each sequence alone, from the same start.
+
+    Parameters
+    ----------
+    model : velocity model, mapping of terrain to velocity model, or MotionModel
+        A velocity model (:class:`~terragp.motion.velocity.GPVelocityModel`, a mixture, ...);
+        with a mapping or a motion model file's :class:`~terragp.motion.model_file.MotionModel`,
+        ``terrain`` picks the terrain's model (a MotionModel without ``terrain``: the mixture of
+        its terrain models by the classifier's class prior).
+    commands : ndarray (B, T, 2)
+        Side speeds ``(l_t, r_t)`` (m/s) of each step; ``l = v - omega b / 2``,
+        ``r = v + omega b / 2`` for a twist ``(v, omega)`` and track width ``b``.
+    state0 : GaussianState, optional
+        Start belief of ``[x, y, theta, v_prev, omega_prev]``
+        (default :func:`~terragp.motion.pipeline.initial_pose_state`: standing at the origin).
+    dt : float or ndarray (T,)
+        Command periods (s).
+    terrain : str, optional
+    previous_command : (l, r)
+        The command before the first (default standing, ``(0, 0)``).
+
+    Returns
+    -------
+    RolloutResult
+        ``mean`` (B, T, 3), ``cov`` (B, T, 3, 3) and the full states.
+
+    Raises
+    ------
+    InputError
+        ``commands`` not (B, T, 2) or not finite, ``dt`` not positive or of the wrong length.
+    """
+    from terragp.motion.pipeline import initial_pose_state
+
+    C = np.asarray(commands, dtype=float)
+    if C.ndim != 3 or C.shape[2] != 2 or C.shape[0] < 1 or C.shape[1] < 1:
+        raise InputError(f"commands must be (B, T, 2) side speeds, got shape {C.shape}")
+    if not np.all(np.isfinite(C)):
+        raise InputError("commands contain NaN or inf")
+    B, T, _ = C.shape
+    dts = np.broadcast_to(np.asarray(dt, dtype=float), (T,)) if np.ndim(dt) == 0 else \
+        np.asarray(dt, dtype=float)
+    if dts.shape != (T,) or not np.all(np.isfinite(dts)) or np.any(dts <= 0):
+        raise InputError(f"dt must be a positive number or {T} positive periods")
+    st = state0 or initial_pose_state()
+    c = _compiled(_velocity_model(model, terrain))
+    m = np.repeat(st.mean[None, :], B, axis=0)
+    P = np.repeat(st.cov[None, :, :], B, axis=0)
+    prev = np.broadcast_to(np.asarray(previous_command, dtype=float), (B, 2)).copy()
+    means = np.empty((B, T, _N_STATE))
+    covs = np.empty((B, T, _N_STATE, _N_STATE))
+    cmd = np.empty((B, 4))
+    for t in range(T):
+        cmd[:, 0], cmd[:, 1] = prev[:, 0], C[:, t, 0]
+        cmd[:, 2], cmd[:, 3] = prev[:, 1], C[:, t, 1]
+        m, P, _, _ = ukf_step(m, P, cmd, dts[t], c)
+        means[:, t], covs[:, t] = m, P
+        prev = C[:, t]
+    return RolloutResult(means[:, :, :3], covs[:, :, :3, :3], means, covs)
