@@ -103,7 +103,11 @@ class SparsePosterior:
     w : ndarray (m,)
         Mean weights, ``Sigma^-1 b / s2`` (``mu* = m(x*) + k_*u w``).
     V : ndarray (m, m)
-        ``Sigma^-1 - K_uu^-1``: ``var* = k** + k_*u V k_u*``.
+        ``Sigma^-1 - K_uu^-1`` (for the gradient).
+    Li, LBi : ndarray (m, m)
+        ``Luu^-1`` and ``LB^-1 Luu^-1``: ``var* = k** - |Li k_u*|^2 + |LBi k_u*|^2`` (the form
+        without cancellation between large entries that ``k** + k_*u V k_u*`` has when ``K_uu``
+        is ill-conditioned).
     lml : float
         The bound ``F``.
     """
@@ -120,6 +124,8 @@ class SparsePosterior:
     w: np.ndarray
     V: np.ndarray
     lml: float
+    Li: np.ndarray
+    LBi: np.ndarray
 
 
 def _chunk_rows(m: int) -> int:
@@ -185,7 +191,7 @@ def posterior_from_statistics(kernel: Kernel, Z: np.ndarray, Luu: np.ndarray, Sw
     V = LBi.T @ LBi - Li.T @ Li  # Sigma^-1 - K_uu^-1
     return SparsePosterior(Z=Z, Sw=Sw, bw=bw, rr=float(rr), tr_kff=float(tr_kff), n=int(n),
                            noise_variance=s2, Luu=Luu, LB=LB, w=w, V=0.5 * (V + V.T),
-                           lml=float(lml))
+                           lml=float(lml), Li=Li, LBi=LBi)
 
 
 def sparse_posterior(kernel: Kernel, mean: Mean, X: np.ndarray, y: np.ndarray, Z: np.ndarray,
@@ -210,13 +216,15 @@ def sparse_update(post: SparsePosterior, kernel: Kernel, mean: Mean, X_new: np.n
 def sparse_predict(post: SparsePosterior, kernel: Kernel, mean: Mean, Xs: np.ndarray,
                    n_var: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Latent mean at every row of ``Xs`` and latent variance at the first ``n_var`` (all:
-    None): ``mu* = m(x*) + k_*u w``, ``var* = k** + k_*u V k_u*`` (module docstring); O(m) per
-    mean, O(m^2) per variance."""
+    None): ``mu* = m(x*) + k_*u w``, ``var* = k** - |Li k_u*|^2 + |LBi k_u*|^2`` (module
+    docstring); O(m) per mean, O(m^2) per variance."""
     Kus = kernel(post.Z, Xs)  # (m, M)
     mu = mean(Xs) + Kus.T @ post.w
     k = Xs.shape[0] if n_var is None else int(n_var)
     Kv = Kus[:, :k]
-    var = kernel.diag(Xs[:k]) + np.einsum("ij,ij->j", Kv, post.V @ Kv)
+    A = post.Li @ Kv
+    Bv = post.LBi @ Kv
+    var = kernel.diag(Xs[:k]) - np.einsum("ij,ij->j", A, A) + np.einsum("ij,ij->j", Bv, Bv)
     return mu, np.maximum(var, 0.0)
 
 

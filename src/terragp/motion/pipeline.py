@@ -189,6 +189,14 @@ def velocity_step(state: ukf.GaussianState, model: VelocityModel, cmd: np.ndarra
         m = _propagate(x[None, :], vw, dt)[0]
         m[2] = ukf.wrap_angle(m[2])
         return ukf.GaussianState(m, np.zeros_like(state.cov)), vw[0], var, oor
+    if noise == "augmented":
+        from terragp.motion.rollout import _compiled, ukf_step
+
+        c = _compiled(model)
+        if c.model is None:  # compiled: the same step as arrays (motion.rollout, B = 1)
+            mu, P, vw_c, var_c = ukf_step(x[None, :], state.cov[None], cmd[None, :],
+                                          dt, c)
+            return ukf.GaussianState(mu[0], P[0]), vw_c[0], var_c[0], oor
     gp: dict[str, np.ndarray] = {}
     if noise == "augmented":
         def transition_aug(X: np.ndarray, W: np.ndarray) -> np.ndarray:

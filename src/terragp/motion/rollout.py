@@ -35,10 +35,7 @@ from terragp.filters import ukf
 __all__ = ["CompiledVelocity", "RolloutResult", "compile_velocity", "rollout", "ukf_step"]
 
 _N_STATE = 5
-_N_AUG = 7
-#: sigma-point rows whose state is the mean's: the noise points (block-diagonal covariance)
-_NOISE_ROWS = np.array([1 + 5, 1 + 6, 8 + 5, 8 + 6])
-_STATE_ROWS = np.array([0, 1, 2, 3, 4, 5, 8, 9, 10, 11, 12])
+_N_AUG = 7  # the state and the GP's standard-normal noise (w_v, w_omega)
 _WM, _WC, _LAM = ukf.SigmaPointParams().weights(_N_AUG)
 
 
@@ -50,31 +47,32 @@ class _SETerm:
     shift: np.ndarray  # (6,)
     inv: np.ndarray  # (6,)
     Zt: np.ndarray  # (m, 6)
-    z2: np.ndarray  # (m,)
+    z2: np.ndarray  # (m,): log amp - |z|^2 / 2
     amp: float
     w: np.ndarray  # (m,) mean weights (times the output scale)
     const: float  # added to the mean
     var_scale: float  # output scale squared
-    V: np.ndarray | None  # sparse: var = amp + k V k
+    Li: np.ndarray | None  # sparse: var = amp - |k Li^T|^2 + |k LBi^T|^2
+    LBi: np.ndarray | None
     L: np.ndarray | None  # exact: var = amp - |L^-1 k|^2
 
     def kernel(self, U: np.ndarray) -> np.ndarray:
+        # amp exp(x . z - |x|^2 / 2 - |z|^2 / 2); log amp - |z|^2 / 2 is precomputed (z2)
         X = (U - self.shift) * self.inv
         D = X @ self.Zt.T
-        D *= 2.0
-        D -= np.einsum("ij,ij->i", X, X)[:, None]
-        D -= self.z2[None, :]
-        D *= 0.5
+        D -= 0.5 * np.einsum("ij,ij->i", X, X)[:, None]
+        D += self.z2
         np.exp(D, out=D)
-        D *= self.amp
         return D
 
     def mean(self, K: np.ndarray) -> np.ndarray:
         return K @ self.w + self.const
 
     def var(self, K: np.ndarray) -> np.ndarray:
-        if self.V is not None:
-            v = self.amp + np.einsum("ij,ij->i", K @ self.V, K)
+        if self.Li is not None and self.LBi is not None:
+            A = K @ self.Li.T
+            Bv = K @ self.LBi.T
+            v = self.amp - np.einsum("ij,ij->i", A, A) + np.einsum("ij,ij->i", Bv, Bv)
         else:
             from scipy.linalg import solve_triangular
 
@@ -175,8 +173,9 @@ def _gp_term(reg: Any, k: int, xs: Any, ys: Any) -> Any:
         ls = np.broadcast_to(np.asarray(kern.k2.length_scale, dtype=float), (6,))
         Zt = Z / ls
         return _SETerm(k, xs.mean.copy(), 1.0 / (xs.scale * ls), Zt,
-                       np.einsum("ij,ij->i", Zt, Zt), amp, w * scale, const, scale ** 2,
-                       o.post.V if sparse else None,
+                       np.log(amp) - 0.5 * np.einsum("ij,ij->i", Zt, Zt), amp, w * scale,
+                       const, scale ** 2,
+                       o.post.Li if sparse else None, o.post.LBi if sparse else None,
                        None if sparse else np.asfortranarray(o.post.L))
     if isinstance(kern.k2, DotProduct):
         # k(x, z) = c (s0^2 + x . z) = c phi(x)^T D phi(z), phi = [1, x], D = diag(s0^2, 1..)
@@ -185,7 +184,8 @@ def _gp_term(reg: Any, k: int, xs: Any, ys: Any) -> Any:
         Dg = np.concatenate([[s0 ** 2], np.ones(6)]) * amp
         a = Dg * (Phi.T @ w)  # mean = phi(x) . D Phi^T w
         if sparse:  # var = k** + k V k = phi^T (D + D Phi^T V Phi D) phi
-            G = np.diag(Dg) + (Dg[:, None] * (Phi.T @ o.post.V @ Phi)) * Dg[None, :]
+            P1, P2 = o.post.LBi @ Phi, o.post.Li @ Phi  # Phi^T V Phi = P1^T P1 - P2^T P2
+            G = np.diag(Dg) + (Dg[:, None] * (P1.T @ P1 - P2.T @ P2)) * Dg[None, :]
         else:  # var = k** - |L^-1 k|^2 = phi^T (D - D Phi^T K_y^-1 Phi D) phi
             from scipy.linalg import cho_solve
 
@@ -251,16 +251,27 @@ def _compiled(model: Any) -> CompiledVelocity:
 
 def _batched_chol(P: np.ndarray) -> np.ndarray:
     """Lower factors of a stack of covariances; the UKF's jitter schedule for any that fails."""
-    P = 0.5 * (P + np.swapaxes(P, 1, 2))
     try:
         return np.linalg.cholesky(P)
     except np.linalg.LinAlgError:
         return np.stack([ukf._chol(p) for p in P])
 
 
+#: sigma-point weights (van der Merwe 2004, eqs. 3.163-3.165) for the 15 points of the
+#: augmented state, in the order: mean, +columns of the state factor (5), +noise (2),
+#: -columns (5), -noise (2) -- ukf.sigma_points' order
+_SQ = np.sqrt(_N_AUG + _LAM)
+
+
 def ukf_step(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: np.ndarray | float,
              model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One augmented UKF step of ``B`` beliefs at once.
+
+    The same step as :func:`terragp.filters.ukf.predict` with ``noise_cov = I`` (2 x 2) as
+    :func:`terragp.motion.pipeline.velocity_step` makes it: the augmented covariance
+    ``diag(P, I)`` is block diagonal, so its factor is ``diag(chol((n + lam) P),
+    sqrt(n + lam) I)`` -- the noise sigma points sit at the state's mean with
+    ``w = +-sqrt(n + lam) e_k`` and the state sigma points carry ``w = 0``.
 
     Parameters
     ----------
@@ -280,47 +291,52 @@ def ukf_step(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: np.ndarray 
     """
     c = _compiled(model)
     B = mean.shape[0]
-    Pa = np.zeros((B, _N_AUG, _N_AUG))
-    Pa[:, :_N_STATE, :_N_STATE] = cov
-    Pa[:, 5, 5] = Pa[:, 6, 6] = 1.0  # w ~ N(0, I)
-    S = _batched_chol((_N_AUG + _LAM) * Pa)  # eq. (3.164): columns of sqrt((n + lam) Pa)
-    ma = np.zeros((B, _N_AUG))
-    ma[:, :_N_STATE] = mean
-    St = np.swapaxes(S, 1, 2)
-    Xa = np.empty((B, 2 * _N_AUG + 1, _N_AUG))
-    Xa[:, 0] = ma
-    Xa[:, 1:_N_AUG + 1] = ma[:, None, :] + St
-    Xa[:, _N_AUG + 1:] = ma[:, None, :] - St
-    # eq. (10) inputs at the distinct states: the mean first (its variance is needed)
-    Xs = Xa[:, _STATE_ROWS, :_N_STATE]  # (B, 11, 5)
-    ns = _STATE_ROWS.size
-    U = np.empty((ns, B, 6))
+    S = _batched_chol((_N_AUG + _LAM) * cov)  # eq. (3.164), the state block
+    St = np.swapaxes(S, 1, 2)  # rows: columns of S
+    # the 11 distinct states: the mean, mean + columns, mean - columns
+    Xs = np.empty((B, 11, _N_STATE))
+    Xs[:, 0] = mean
+    Xs[:, 1:6] = mean[:, None, :] + St
+    Xs[:, 6:11] = mean[:, None, :] - St
+    U = np.empty((11, B, 6))  # eq. (10) inputs, the B means first (their variance is needed)
     U[:, :, :4] = cmd[None, :, :]
-    U[:, :, 4] = Xs[:, :, 3].T
-    U[:, :, 5] = Xs[:, :, 4].T
-    mu_all, var = c.predict(U.reshape(ns * B, 6), B)  # rows 0..B-1: the means
-    mu_all = mu_all.reshape(ns, B, 2)
-    vw = np.empty((B, 2 * _N_AUG + 1, 2))
-    vw[:, _STATE_ROWS] = np.swapaxes(mu_all, 0, 1)
-    vw[:, _NOISE_ROWS] = mu_all[0][:, None, :]
+    U[:, :, 4:] = np.swapaxes(Xs[:, :, 3:5], 0, 1)
+    mu_all, var = c.predict(U.reshape(11 * B, 6), B)
+    mu_all = mu_all.reshape(11, B, 2)
     sd = np.sqrt(np.maximum(var, 1e-12))
-    vw += Xa[:, :, _N_STATE:] * sd[:, None, :]
+    # velocities of the 15 sigma points in ukf.sigma_points' order
+    vw = np.empty((B, 15, 2))
+    vw[:, 0] = mu_all[0]
+    vw[:, 1:6] = np.swapaxes(mu_all[1:6], 0, 1)
+    vw[:, 8:13] = np.swapaxes(mu_all[6:11], 0, 1)
+    vw[:, (6, 7, 13, 14)] = mu_all[0][:, None, :]
+    vw[:, 6, 0] += _SQ * sd[:, 0]
+    vw[:, 7, 1] += _SQ * sd[:, 1]
+    vw[:, 13, 0] -= _SQ * sd[:, 0]
+    vw[:, 14, 1] -= _SQ * sd[:, 1]
+    X = np.empty((B, 15, _N_STATE))
+    X[:, 0] = mean
+    X[:, 1:6] = Xs[:, 1:6]
+    X[:, 8:13] = Xs[:, 6:11]
+    X[:, (6, 7, 13, 14)] = mean[:, None, :]
     # the unicycle kinematics of the step (pipeline._propagate), every sigma point
-    dtb = np.broadcast_to(np.asarray(dt, dtype=float), (B,))[:, None]
-    th = Xa[:, :, 2]
+    dtb = np.asarray(dt, dtype=float)
+    dtb = dtb[:, None] if dtb.ndim else dtb
+    th = X[:, :, 2]
     dth = vw[:, :, 1] * dtb
     mid = th + 0.5 * dth
-    Y = np.empty((B, 2 * _N_AUG + 1, _N_STATE))
-    Y[:, :, 0] = Xa[:, :, 0] + vw[:, :, 0] * dtb * np.cos(mid)
-    Y[:, :, 1] = Xa[:, :, 1] + vw[:, :, 0] * dtb * np.sin(mid)
+    vdt = vw[:, :, 0] * dtb
+    Y = np.empty((B, 15, _N_STATE))
+    Y[:, :, 0] = X[:, :, 0] + vdt * np.cos(mid)
+    Y[:, :, 1] = X[:, :, 1] + vdt * np.sin(mid)
     Y[:, :, 2] = th + dth
     Y[:, :, 3:5] = vw
-    mu = np.einsum("s,bsi->bi", _WM, Y)
-    mu[:, 2] = np.arctan2(np.einsum("s,bs->b", _WM, np.sin(Y[:, :, 2])),
-                          np.einsum("s,bs->b", _WM, np.cos(Y[:, :, 2])))  # circular mean
+    mu = Y.transpose(0, 2, 1) @ _WM  # (B, 5)
+    ang = Y[:, :, 2]
+    mu[:, 2] = np.arctan2(np.sin(ang) @ _WM, np.cos(ang) @ _WM)  # circular mean
     d = Y - mu[:, None, :]
     d[:, :, 2] = wrap_angle(d[:, :, 2])
-    P = np.einsum("bsi,bsj->bij", d * _WC[None, :, None], d)
+    P = np.swapaxes(d * _WC[None, :, None], 1, 2) @ d
     mu[:, 2] = wrap_angle(mu[:, 2])
     return mu, 0.5 * (P + np.swapaxes(P, 1, 2)), mu_all[0], var
 
