@@ -18,6 +18,12 @@ time "a serious issue"; the target here is at least 100x real time on a 2-core m
 predictor (augmented sigma points, the prior mixture before the first classification) and the
 former one (``noise="linearised"``, the alphabetically first terrain before the first
 classification), and prints both real-time factors and their ratio.
+
+``--n-inducing M`` makes the velocity GPs sparse (VFE, M inducing inputs, the same
+hyperparameters); ``--vs-exact`` then also fits the exact models and replays both, interleaved,
+printing both real-time factors, their ratio and the largest difference of the predicted
+positions. Besides the whole replay the command steps alone are timed (``steps_*``: the sum of
+the per-step latencies) and the classifications alone (``classification_total_s``).
 """
 
 from __future__ import annotations
@@ -44,6 +50,10 @@ def main(argv=None) -> int:
                     help="model before the first classification (default: the prior mixture)")
     ap.add_argument("--compare", action="store_true",
                     help="also time the former predictor (linearised, first terrain), interleaved")
+    ap.add_argument("--n-inducing", type=int, default=None,
+                    help="sparse velocity GPs with this many inducing inputs (default exact)")
+    ap.add_argument("--vs-exact", action="store_true",
+                    help="with --n-inducing: also replay the exact models, interleaved")
     ap.add_argument("--blas-threads", type=int, default=1,
                     help="BLAS threads (1: a robot runs the pipeline on one core; 0: library "
                          "default)")
@@ -71,7 +81,11 @@ def _run(args) -> int:
     test = simulate_test_drive(190, random_state=args.seed + 1)
     ds = {k: drive_dataset(v) for k, v in train.items()}
     models = fit_terrain_models({k: (d.X, d.Y) for k, d in ds.items()}, n_max=n,
-                                random_state=args.seed)
+                                random_state=args.seed, n_inducing=args.n_inducing)
+    exact_models = None
+    if args.vs_exact and args.n_inducing is not None:
+        exact_models = fit_terrain_models({k: (d.X, d.Y) for k, d in ds.items()}, n_max=n,
+                                          random_state=args.seed)
     F, L, G = _train_windows(train, DEFAULT_TAU_MPS)
     # the confusion matrix does not change the timing: skip its cross validation here
     clf = GPTerrainClassifier(n_max=n, cv_folds=0, random_state=args.seed).fit(F, L, groups=G)
@@ -87,7 +101,28 @@ def _run(args) -> int:
         configs["former"] = {"noise": "linearised", "initial_terrain": str(clf.classes_[0])}
     other_walls: list[float] = []
     walls, step_lat, cls_lat = [], [], []
+    exact_walls, exact_steps = [], []
+    step_sums: list[float] = []
+    cls_sums: list[float] = []
+    max_dpos = 0.0
     for _ in range(args.repeats):
+        if exact_models is not None:
+            q = DynamicPredictor(clf, exact_models, start=initial_pose_state(*tds.pose_xyt[0]),
+                                 **configs["run"])
+            lo = 0
+            ssum = 0.0
+            traj_exact = []
+            w0 = time.perf_counter()
+            for k in range(tds.stamp_ns.size - 1):
+                q.add_imu(t_imu[lo : cut[k]], az[lo : cut[k]])
+                lo = cut[k]
+                a = time.perf_counter()
+                q.add_command(int(tds.stamp_ns[k]), tds.left[k], tds.right[k])
+                ssum += time.perf_counter() - a
+                traj_exact.append(q.state.mean[:2])
+            q.add_imu(t_imu[lo:], az[lo:])
+            exact_walls.append(time.perf_counter() - w0)
+            exact_steps.append(ssum)
         if args.compare:
             q = DynamicPredictor(clf, models, start=initial_pose_state(*tds.pose_xyt[0]),
                                  **configs["former"])
@@ -102,6 +137,8 @@ def _run(args) -> int:
         p = DynamicPredictor(clf, models, start=initial_pose_state(*tds.pose_xyt[0]),
                              **configs["run"])
         lo = 0
+        ssum = csum = 0.0
+        traj = []
         w0 = time.perf_counter()
         for k in range(tds.stamp_ns.size - 1):
             # a classification latency: an IMU batch (about 33 samples) that completed a window
@@ -110,13 +147,21 @@ def _run(args) -> int:
             p.add_imu(t_imu[lo : cut[k]], az[lo : cut[k]])
             if len(p.classifications) > n0:
                 cls_lat.append(time.perf_counter() - a)
+                csum += cls_lat[-1]
             lo = cut[k]
             a = time.perf_counter()
             p.add_command(int(tds.stamp_ns[k]), tds.left[k], tds.right[k])
+            ssum += time.perf_counter() - a
             if k > 0:
                 step_lat.append(time.perf_counter() - a)
+            traj.append(p.state.mean[:2])
         p.add_imu(t_imu[lo:], az[lo:])
         walls.append(time.perf_counter() - w0)
+        step_sums.append(ssum)
+        cls_sums.append(csum)
+        if exact_models is not None:
+            max_dpos = max(max_dpos, float(np.max(np.abs(np.array(traj)
+                                                          - np.array(traj_exact)))))
 
     wall = float(np.median(walls))
     res = {
@@ -134,6 +179,10 @@ def _run(args) -> int:
                                              if cls_lat else None),
         "classification_latency_ms_p95": (round(1e3 * float(np.percentile(cls_lat, 95)), 3)
                                           if cls_lat else None),
+        "steps_wall_s": round(float(np.median(step_sums)), 4),
+        "steps_real_time_factor": round(duration_s / float(np.median(step_sums)), 1),
+        "classification_total_s": round(float(np.median(cls_sums)), 4),
+        "n_inducing": args.n_inducing,
         "noise": args.noise,
         "initial_terrain": args.initial_terrain or "prior mixture",
         "training_s": round(t_train, 1),
@@ -141,6 +190,14 @@ def _run(args) -> int:
         "machine": (f"{platform.machine()}, {os.cpu_count()} CPUs, "
                     f"Python {platform.python_version()}"),
     }
+    if exact_walls:
+        ew = float(np.median(exact_walls))
+        res["exact_real_time_factor"] = round(duration_s / ew, 1)
+        res["exact_steps_real_time_factor"] = round(duration_s / float(np.median(exact_steps)), 1)
+        res["wall_ratio_exact_to_sparse"] = round(ew / wall, 2)
+        res["steps_ratio_exact_to_sparse"] = round(float(np.median(exact_steps))
+                                                   / float(np.median(step_sums)), 2)
+        res["max_position_difference_to_exact_m"] = round(max_dpos, 4)
     if args.compare:
         ow = float(np.median(other_walls))
         res["former_real_time_factor"] = round(duration_s / ow, 1)

@@ -117,7 +117,7 @@ def _drive(args: argparse.Namespace) -> int:
     out = args.out or "motion_drive"
     m = evaluate_drive(args.data_dir, out, force=args.force, random_state=args.seed,
                        quick=args.quick, repeats=args.repeats, test_dir=args.test,
-                       kernel=args.kernel)
+                       kernel=args.kernel, n_inducing=args.n_inducing)
     lines = []
     for k, v in m.items():
         if isinstance(v, Mapping) and isinstance(v.get("msde_10"), float):
@@ -186,7 +186,8 @@ def _train(args: argparse.Namespace) -> int:
 
     pairs = [parse_bag_terrain(s) for s in args.bag]
     result = train_motion_from_bags(pairs, args.out, config=config_from_args(args),
-                                    random_state=args.seed, force=args.force)
+                                    random_state=args.seed, force=args.force,
+                                    n_inducing=args.n_inducing)
     emit(args, result, f"wrote the motion model {result['model']}",
          [(label(k), v) for k, v in result.items()
           if k not in ("model", "bags", "training_data_sha256")])
@@ -261,6 +262,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     d.add_argument("--kernel", choices=("linear", "se"), default="linear",
                    help="covariance of every GP velocity model: linear (Bayesian linear "
                    "regression, default) or se (seed 001's squared exponential)")
+    d.add_argument("--n-inducing", type=int_in(1, 20_000), default=None, metavar="M",
+                   help="sparse GP velocity models with M inducing inputs (VFE; default: "
+                   "exact GPs)")
     d.add_argument("--out", default=None,
                    help="output folder for report.md and metrics.json (default: motion_drive)")
     add_seed_argument(d, "the subsamples and the fits")
@@ -304,6 +308,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--bag", action="append", required=True, metavar="BAG:TERRAIN",
                    help="a drive bag and its terrain, e.g. runs/grass1.bag:grass (repeat)")
     t.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.npz)")
+    t.add_argument("--n-inducing", type=int_in(1, 20_000), default=None, metavar="M",
+                   help="sparse GP velocity models with M inducing inputs (VFE; a streaming "
+                   "step costs O(M) per GP instead of O(cases); default: exact GPs)")
     add_seed_argument(t, "the subsamples and the fits")
     t.add_argument("--force", action="store_true", help="overwrite MODEL")
     add_output_arguments(t)

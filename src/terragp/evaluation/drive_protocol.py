@@ -139,13 +139,13 @@ def _stack(parts: Sequence[VelocityDataset]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _fit_models(per_terrain: dict[str, tuple[np.ndarray, np.ndarray]], seed: int, n_max: int,
-                n_hyper: int, n_restarts: int, kernel: str
+                n_hyper: int, n_restarts: int, kernel: str, n_inducing: int | None = None
                 ) -> tuple[dict[str, dict], dict[str, Any]]:
     """Every compared model of one training seed: the terrain-aware ones (``{model: {terrain:
     velocity model}}``) and those applied to every drive (``{model: velocity model}``)."""
     enough = {t: d for t, d in per_terrain.items() if d[0].shape[0] >= MIN_CASES}
     kw: dict[str, Any] = {"n_max": n_max, "n_hyper": n_hyper, "n_restarts": n_restarts,
-                          "kernel": kernel}
+                          "kernel": kernel, "n_inducing": n_inducing}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # the protocol reports small terrains
         pooled, hier = fit_hierarchical_models(per_terrain, random_state=seed, **kw)
@@ -196,7 +196,8 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
                    random_state: RNGLike = 0, every: int | None = None, n_max: int = 1500,
                    test_runs: int = 2, train_fraction: float = 0.6, quick: bool = False,
                    repeats: int = 5, test_dir: str | Path | None = None, n_hyper: int = 500,
-                   n_restarts: int = 2, kernel: str = "linear") -> dict:
+                   n_restarts: int = 2, kernel: str = "linear",
+                   n_inducing: int | None = None) -> dict:
     """Velocity models and open-loop trajectories on the DRIVE Warthog runs.
 
     ``v`` and ``omega`` come from the lidar-ICP ground-truth poses (interval averages at the
@@ -217,7 +218,8 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
     warning says so). All GPs use the same covariance (``kernel``: ``"linear"``, Bayesian linear
     regression, or ``"se"``, seed 001's squared exponential; see
     :class:`terragp.motion.velocity.GPVelocityModel`) and hyperparameter search (``n_hyper``
-    cases, ``1 + n_restarts`` starts).
+    cases, ``1 + n_restarts`` starts); ``n_inducing`` makes every GP sparse with that many
+    inducing inputs (:class:`~terragp.motion.velocity.GPVelocityModel`; None: exact).
 
     ``random_state`` (an int, a numpy Generator or None; :func:`terragp._rng.base_seed`)
     chooses the held-out runs and the training seeds; ``quick`` caps ``n_max`` at 300 and
@@ -288,7 +290,8 @@ def evaluate_drive(data_dir: str | Path, out_dir: str | Path, force: bool = Fals
     n_oor = 0
     for r, fs in enumerate(progress(fit_seeds.tolist(), "DRIVE training seeds")):
         with stage("fit GP velocity models", timings):
-            aware, fixed = _fit_models(per_terrain, int(fs), n_max, n_hyper, n_restarts, kernel)
+            aware, fixed = _fit_models(per_terrain, int(fs), n_max, n_hyper, n_restarts, kernel,
+                                       n_inducing)
         with stage("open-loop prediction of the held-out drives", timings), \
                 warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")

@@ -170,6 +170,16 @@ def _gp_state(sc: KindSchema, listed: Mapping[str, Any], prefix: str, meta: Any,
 
     shapes = {k[len(prefix):]: (tuple(v["shape"]), np.dtype(v["dtype"]))
               for k, v in listed.items() if k.startswith(prefix)}
+    if isinstance(meta, dict) and meta.get("sparse"):  # a sparse GP (gp.sparse_regression):
+        # inducing inputs and whitened statistics of one output (values checked on loading)
+        if meta.get("n_features") != n_features or shapes.keys() != {
+                "Z_0", "Sw_0", "bw_0", "stats_0"}:
+            raise sc.error(where, "is not a usable sparse GP state (its arrays or n_features)")
+        m, _ = sc.array(listed, f"{prefix}Z_0", (None, n_features), "f")
+        sc.array(listed, f"{prefix}Sw_0", (m, m), "f")
+        sc.array(listed, f"{prefix}bw_0", (m,), "f")
+        sc.array(listed, f"{prefix}stats_0", (3,), "f")
+        return
     try:
         check_estimator_state(shapes, meta)
     except ValueError as err:
@@ -197,6 +207,8 @@ def _velocity_state(sc: KindSchema, listed: Mapping[str, Any], prefix: str, vm: 
         sc.integer(vm, "n_restarts", w, 0, 1000)
     if "kernel" in vm:
         sc.choice(vm, "kernel", w, ("se", "linear"))
+    if "n_inducing" in vm:  # sparse velocity GPs (issue 12)
+        sc.integer(vm, "n_inducing", w, 1, 20_000)
     sc.number(vm, "range_margin", w, 0.0, 10.0)
     names: set[str] = set()
     gp = sc.obj(vm.get("gp"), f"{w}.gp", set(_OUTS))

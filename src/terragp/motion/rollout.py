@@ -57,13 +57,26 @@ class _SETerm:
     L: np.ndarray | None  # exact: var = amp - |L^-1 k|^2
 
     def kernel(self, U: np.ndarray) -> np.ndarray:
-        # amp exp(x . z - |x|^2 / 2 - |z|^2 / 2); log amp - |z|^2 / 2 is precomputed (z2)
-        X = (U - self.shift) * self.inv
-        D = X @ self.Zt.T
-        D -= 0.5 * np.einsum("ij,ij->i", X, X)[:, None]
-        D += self.z2
+        # amp exp(x . z - |x|^2 / 2 - |z|^2 / 2) as exp([x, -|x|^2 / 2, 1] . [z, 1, z2]) with
+        # z2 = log amp - |z|^2 / 2: one matrix product and one exp per entry
+        Xa = np.empty((U.shape[0], U.shape[1] + 2))
+        X = Xa[:, :-2]
+        np.subtract(U, self.shift, out=X)
+        X *= self.inv
+        Xa[:, -2] = -0.5 * np.einsum("ij,ij->i", X, X)
+        Xa[:, -1] = 1.0
+        D = Xa @ self.Za
         np.exp(D, out=D)
         return D
+
+    @property
+    def Za(self) -> np.ndarray:
+        za = getattr(self, "_za", None)
+        if za is None:
+            za = np.ascontiguousarray(np.vstack([self.Zt.T, np.ones(self.Zt.shape[0]),
+                                                 self.z2]))
+            self._za = za
+        return za
 
     def mean(self, K: np.ndarray) -> np.ndarray:
         return K @ self.w + self.const
@@ -209,7 +222,7 @@ def compile_velocity(model: Any) -> CompiledVelocity:
     from terragp.motion.velocity import GPVelocityModel, KinematicVelocityModel
 
     if isinstance(model, MixtureVelocityModel):
-        return CompiledVelocity([], np.zeros(2), mixture=[(float(w), compile_velocity(m))
+        return CompiledVelocity([], np.zeros(2), mixture=[(float(w), _compiled(m))
                                                           for w, m in model._used])
     terms: list[Any] = []
     noise = np.zeros(2)
@@ -237,15 +250,14 @@ def _compiled(model: Any) -> CompiledVelocity:
     """The model's compiled form, cached on the model (recompiled when it was refitted)."""
     if isinstance(model, CompiledVelocity):
         return model
-    key = id(getattr(model, "models_", None))
+    # a refit makes a new list of GPs (a mixture: of components): compiled again
+    key = getattr(model, "models_", getattr(model, "_used", None))
     cache = getattr(model, "_compiled_cache", None)
-    if cache is not None and cache[0] == key:
+    if cache is not None and key is not None and cache[0] is key:
         return cache[1]
     c = compile_velocity(model)
-    try:
+    if key is not None:
         model._compiled_cache = (key, c)
-    except AttributeError:  # pragma: no cover - a model without a __dict__
-        pass
     return c
 
 

@@ -80,7 +80,8 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
                            out_model: str | Path, *, config: Config | None = None,
                            random_state: RNGLike = 0, force: bool = False, n_max: int = 1500,
                            n_hyper: int = 200, n_classifier: int = 1500, cv_folds: int = 3,
-                           tau_mps: float = DEFAULT_TAU_MPS) -> dict:
+                           tau_mps: float = DEFAULT_TAU_MPS,
+                           n_inducing: int | None = None) -> dict:
     """Train per-terrain velocity models and the terrain classifier on labelled drive bags.
 
     Each bag is one drive on one terrain (``motion train --bag BAG:TERRAIN``; several bags may
@@ -116,6 +117,9 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
         Folds of the confusion cross-validation (0: the filter trusts the classifier).
     tau_mps : float
         Speed threshold of the vibration windows.
+    n_inducing : int, optional
+        Sparse velocity GPs with this many inducing inputs (saved in the model file; a
+        streaming step then costs O(n_inducing) per GP mean instead of O(n_max)); None: exact.
 
     Returns
     -------
@@ -199,7 +203,8 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
         with limit_blas_threads(1):
             t0 = time.perf_counter()
             models = fit_terrain_models(per_terrain, kind="hierarchical", n_max=n_max,
-                                        n_hyper=n_hyper, random_state=seed)
+                                        n_hyper=n_hyper, random_state=seed,
+                                        n_inducing=n_inducing)
             times["fit_velocity_s"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             gpc = GPTerrainClassifier(n_max=n_classifier, n_hyper=n_hyper, cv_folds=cv_folds,
