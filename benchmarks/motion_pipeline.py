@@ -103,6 +103,7 @@ def _run(args) -> int:
     walls, step_lat, cls_lat = [], [], []
     exact_walls, exact_steps = [], []
     step_sums: list[float] = []
+    cpus: list[float] = []
     cls_sums: list[float] = []
     max_dpos = 0.0
     for _ in range(args.repeats):
@@ -139,6 +140,7 @@ def _run(args) -> int:
         lo = 0
         ssum = csum = 0.0
         traj = []
+        c0 = time.process_time()
         w0 = time.perf_counter()
         for k in range(tds.stamp_ns.size - 1):
             # a classification latency: an IMU batch (about 33 samples) that completed a window
@@ -157,6 +159,7 @@ def _run(args) -> int:
             traj.append(p.state.mean[:2])
         p.add_imu(t_imu[lo:], az[lo:])
         walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
         step_sums.append(ssum)
         cls_sums.append(csum)
         if exact_models is not None:
@@ -173,6 +176,8 @@ def _run(args) -> int:
         "classifications_per_run": len(cls_lat) // max(args.repeats, 1),
         "replay_wall_s": round(wall, 4),
         "real_time_factor": round(duration_s / wall, 1),
+        "replay_cpu_s": round(float(np.median(cpus)), 4),
+        "real_time_factor_cpu": round(duration_s / float(np.median(cpus)), 1),
         "step_latency_ms_median": round(1e3 * float(np.median(step_lat)), 3),
         "step_latency_ms_p95": round(1e3 * float(np.percentile(step_lat, 95)), 3),
         "classification_latency_ms_median": (round(1e3 * float(np.median(cls_lat)), 3)

@@ -11,9 +11,11 @@ Trains (not timed) the hierarchical terrain velocity models of the simulated tra
   (:func:`terragp.motion.pipeline.velocity_step`, T steps per sequence), on ``--loop`` of them
   (default 50), scaled to B: the ratio is loop time / batched time.
 
-It checks that the batch equals the single calls on those sequences (largest difference of the
-means). Run: ``python benchmarks/rollout.py [--quick] [--batch 1000] [--steps 30]
-[--n-inducing 50] [--repeats 5] [--loop 50] [--terrain NAME]``; prints a table and a JSON line.
+Wall and CPU (``time.process_time``) times are both printed: on a shared machine the CPU time
+is the closer estimate of the time on a quiet one. It checks that the batch equals the single
+calls on those sequences (largest difference of the means). Run:
+``python benchmarks/rollout.py [--quick] [--batch 1000] [--steps 30] [--n-inducing 50]
+[--repeats 5] [--loop 50] [--terrain NAME]``; prints a table and a JSON line.
 Target (issue 12): 1000 sequences x 30 steps in at most 0.5 s.
 """
 
@@ -73,15 +75,16 @@ def _run(args) -> int:
     dt = 0.3
     start = initial_pose_state()
     rollout(model, cmds[:2], start, dt)  # compile the model (cached on it)
-    times = []
+    times, cpu = [], []
     for _ in range(args.repeats):
-        a = time.perf_counter()
+        a, c = time.perf_counter(), time.process_time()
         res = rollout(model, cmds, start, dt)
         times.append(time.perf_counter() - a)
+        cpu.append(time.process_time() - c)
     t_batch = float(np.median(times))
 
     L = min(int(args.loop), B)
-    a = time.perf_counter()
+    a, c = time.perf_counter(), time.process_time()
     loop_means = np.empty((L, T, 3))
     for b in range(L):
         st = start
@@ -92,14 +95,17 @@ def _run(args) -> int:
             loop_means[b, t] = st.mean[:3]
             lp, rp = cmds[b, t]
     t_loop = (time.perf_counter() - a) * B / L
+    cpu_loop = (time.process_time() - c) * B / L
     out = {
         "batch": B, "steps": T, "cases_per_model": n, "n_inducing": m or "exact",
         "terrain": terrain, "model_levels": 2 if getattr(model, "prior", None) else 1,
         "rollout_s_median": round(t_batch, 4),
         "rollout_s_min": round(float(np.min(times)), 4),
+        "rollout_cpu_s_median": round(float(np.median(cpu)), 4),
         "per_sequence_step_us": round(1e6 * t_batch / (B * T), 3),
         "single_call_loop_s_scaled": round(t_loop, 3),
         "ratio_loop_to_batched": round(t_loop / t_batch, 1),
+        "ratio_loop_to_batched_cpu": round(cpu_loop / float(np.median(cpu)), 1),
         "max_mean_difference_to_single_calls": float(np.max(np.abs(res.mean[:L] - loop_means))),
         "target_s": 0.5,
         "training_s": round(t_train, 1),
