@@ -209,7 +209,12 @@ class GPRegressor(RegressorMixin, BaseEstimator):
         return self
 
     def update(self, X, y) -> GPRegressor:
-        """Add labelled points ``X`` (k, D), ``y`` (k,) or (k, K) to the fitted exact model.
+        """Add labelled points ``X`` (k, D), ``y`` (k,) or (k, K) to the fitted model.
+
+        A sparse model (``n_inducing``) adds the cases to its sufficient statistics (a rank-k
+        update of the M x M ``K_uf K_fu``, O(k M^2 + M^3)) with the same inducing inputs and
+        output standardisation: it then equals a fit on the union with these hyperparameters
+        and inducing inputs. An exact model:
 
         Hyperparameters stay as fitted; each output's Cholesky factor of ``K + noise I`` is
         extended by a block (rank-k) step, O(N^2 k), instead of refactorised (O(N^3))
@@ -228,6 +233,8 @@ class GPRegressor(RegressorMixin, BaseEstimator):
             Inputs of the wrong shape or number of outputs, or a union over ``MAX_GP_TRAIN``
             points (its saved state could not be loaded).
         """
+        if self.n_inducing is not None:  # -- sparse (gp/sparse_regression.py)
+            return sparse.update_estimator(self, X, y)
         check_is_fitted(self, "outputs_", msg="This GPRegressor is not fitted yet: call "
                         "fit(X, y) before update")
         X = check_X(X, n_features=self.n_features_in_)
@@ -437,16 +444,3 @@ class GPRegressor(RegressorMixin, BaseEstimator):
         lml, g = self._lml(np.asarray(theta, float), o.kernel, o.mean, self.X_train_, y,
                            eval_gradient)
         return (lml, g) if eval_gradient else lml
-
-    # -- sparse incremental update (gp/sparse_regression.py) ----------------------------------
-    def update(self, X_new, y_new) -> GPRegressor:
-        """Add labelled cases ``X_new`` (k, D), ``y_new`` (k,) or (k, K) to a fitted model
-        without refitting: hyperparameters (and the output standardisation) are kept.
-
-        A sparse model (``n_inducing`` set) adds the cases to its sufficient statistics (a
-        rank-k update of the M x M ``K_uf K_fu``, O(k M^2 + M^3)) with the same inducing inputs:
-        it then equals a fit on the union with these hyperparameters and inducing inputs.
-        """
-        if self.n_inducing is not None:
-            return sparse.update_estimator(self, X_new, y_new)
-        raise NotImplementedError("update of an exact GPRegressor: refit on the union")
