@@ -222,8 +222,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t = sub.add_parser(
         "train", help="train one method on a patch set or a demonstration bag",
         description="Train one method on a patch set (--patches) or on a demonstration bag "
-        "(--bag: clouds, odometry, joystick) and write a terragp-model file of kind "
-        "traversability; either kind of training gives the same file format.")
+        "(--bag: clouds, odometry or tf, joystick or weak labels) and write a terragp-model "
+        "file of kind traversability; either kind of training gives the same file format.")
     src = t.add_mutually_exclusive_group(required=True)
     src.add_argument("--patches", metavar="PATCHES", help="patch set (.npz)")
     src.add_argument("--bag", metavar="BAG",
