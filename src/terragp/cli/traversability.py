@@ -58,11 +58,31 @@ def _default_flavour(bag: str, flavour: str | None) -> str:
     return "ros1" if Path(bag).suffix == ".bag" else "mcap"
 
 
+def _scheduler_arg(text: str) -> str:
+    """``--scheduler``'s ``type=``: refuse a malformed value (or Dask missing) at parse time."""
+    from terragp._scheduler import check_scheduler
+    from terragp.errors import InputError
+
+    try:
+        check_scheduler(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
+def _add_scheduler_argument(p: argparse.ArgumentParser) -> None:
+    from terragp._scheduler import SCHEDULER_HELP
+
+    p.add_argument("--scheduler", type=_scheduler_arg, default="serial", metavar="WHERE",
+                   help=SCHEDULER_HELP + "; the same result wherever the fits run "
+                   "(docs/scale-out.md)")
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     from terragp.evaluation.traversability_reproduce import reproduce_traversability
 
     m = reproduce_traversability(args.out, quick=args.quick, random_state=args.seed,
-                                 force=args.force)
+                                 force=args.force, scheduler=args.scheduler)
     from terragp.terrain.classifiers import METHODS
 
     methods = [k for k in METHODS if isinstance(m.get(k), dict)]
@@ -111,7 +131,7 @@ def _train(args: argparse.Namespace) -> int:
             args.bag, args.out, config=config_from_args(args), method=args.method,
             random_state=args.seed, force=args.force, selection=args.selection,
             max_train=args.max_train, n_select=args.n_select,
-            show_progress=progress_enabled())
+            show_progress=progress_enabled(), scheduler=args.scheduler)
         emit(args, res, f"wrote the {res['method']} model {res['model']}")
         return 0
     from terragp.terrain.training import train_traversability_from_patches
@@ -120,7 +140,7 @@ def _train(args: argparse.Namespace) -> int:
     res = train_traversability_from_patches(
         args.patches, args.out, method=args.method, max_train=args.max_train,
         random_state=args.seed, force=args.force, n_select=args.n_select,
-        selection=args.selection)
+        selection=args.selection, scheduler=args.scheduler)
     emit(args, res, f"wrote the {res['method']} model {res['path']}")
     return 0
 
@@ -190,6 +210,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_seed_argument(r, "the simulated world, the folds and the fits")
     r.add_argument("--out", default="traversability_report", help="output folder")
     r.add_argument("--force", action="store_true", help="overwrite an existing report")
+    _add_scheduler_argument(r)
     add_output_arguments(r)
     r.set_defaults(func=_reproduce)
 
@@ -243,6 +264,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "(GPC only) by Laplace-LML optimisation with the length-scale guard")
     add_seed_argument(t, "the subsample and the hyperparameter search")
     t.add_argument("--force", action="store_true", help="overwrite an existing model file")
+    _add_scheduler_argument(t)
     add_output_arguments(t)
     add_bag_config_arguments(t, DEMONSTRATION_FLAGS)
     t.set_defaults(func=_train)

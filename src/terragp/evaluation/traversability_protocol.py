@@ -23,14 +23,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
-from typing import TypedDict
+from typing import Any, NamedTuple, TypedDict
 
 import numpy as np
 from sklearn.metrics import roc_auc_score
 from sklearn.model_selection import StratifiedKFold
 
-from terragp._progress import progress_bar
 from terragp._rng import as_generator
+from terragp._scheduler import TaskRunner, task_runner
 from terragp._threads import limit_blas_threads
 from terragp.errors import InputError
 from terragp.evaluation.classification import classification_summary
@@ -43,8 +43,11 @@ from terragp.terrain.classifiers import (
 from terragp.terrain.patches import PatchSet
 from terragp.terrain.selection import (
     SelectionConfig,
+    choose_grid_point,
+    grid_chunks,
+    hyperparameter_grid,
     roc_auc_or_nan,
-    select_grid,
+    score_grid_points,
     select_lml,
     stratified_subsample,
 )
@@ -106,7 +109,7 @@ class ExperimentConfig(SelectionConfig):
 
 
 def cross_validate(ps: PatchSet, cfg: ExperimentConfig | None = None, random_state: int = 0,
-                   show_progress: bool = True) -> dict:
+                   show_progress: bool = True, scheduler: Any = None) -> dict:
     """Run the 10-fold protocol on a patch set.
 
     Parameters
@@ -119,21 +122,30 @@ def cross_validate(ps: PatchSet, cfg: ExperimentConfig | None = None, random_sta
         Seeds the folds, the subsamples and the fits (an int: the folds and the fits draw from
         their own generators made from it).
     show_progress : bool
+    scheduler : None, str, dask.distributed.Client or TaskRunner
+        Where the fits run (:mod:`terragp._scheduler`): ``None`` (or ``"serial"``) here, one
+        after the other; ``"local"`` / ``"local:N"`` a Dask LocalCluster of this machine (2
+        worker processes by default); ``"tcp://HOST:PORT"`` a running Dask cluster; or a
+        ``dask.distributed.Client``. The tasks are the folds x grid points of every method,
+        then the folds x methods' final fits and the LML selections; each takes its seed from
+        ``random_state`` and its subsamples from the plan drawn here first, so the result is
+        the serial one, number for number (only the times differ).
 
     Returns
     -------
     dict
         ``per_method[m]``: per-fold summaries, pooled test ``y``/``p``, chosen hyperparameters,
         times; ``lml[m]``: the LML selection on the first ``lml_folds`` folds; ``folds``.
+        ``select_s`` is the summed time of a fold's grid-point fits, wherever they ran.
 
     Raises
     ------
     InputError
-        Fewer patches of a class than folds.
+        Fewer patches of a class than folds, or an unknown scheduler (or Dask missing).
     """
     cfg = cfg or ExperimentConfig()
-    with limit_blas_threads(cfg.blas_threads):
-        return _cross_validate(ps, cfg, int(random_state), show_progress)
+    with limit_blas_threads(cfg.blas_threads), task_runner(scheduler, cfg.blas_threads) as run:
+        return _cross_validate(ps, cfg, int(random_state), show_progress, run)
 
 
 class _MethodResult(TypedDict):
@@ -145,8 +157,18 @@ class _MethodResult(TypedDict):
     fold_id: np.ndarray
 
 
-def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progress: bool) -> dict:
-    y = ps.y
+class _Fold(NamedTuple):
+    """One fold's index sets, drawn before any fit (so no task's draw depends on another's)."""
+
+    test: np.ndarray
+    val: np.ndarray
+    fit_idx: np.ndarray
+    sel_idx: np.ndarray
+
+
+def _plan(y: np.ndarray, cfg: ExperimentConfig, seed: int) -> tuple[list[np.ndarray],
+                                                                    list[_Fold]]:
+    """The stratified folds and, fold by fold, the final fit's and the grid's subsamples."""
     n_pos = int(y.sum())
     if n_pos < cfg.n_folds or (y.size - n_pos) < cfg.n_folds:
         raise InputError(f"{cfg.n_folds} stratified folds need at least {cfg.n_folds} patches of "
@@ -156,64 +178,109 @@ def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progres
     skf = StratifiedKFold(n_splits=cfg.n_folds, shuffle=True, random_state=seed)
     folds = [te for _, te in skf.split(np.zeros(y.size), y)]
     K = cfg.n_folds
-    res: dict[str, _MethodResult] = {
-        m: {"folds": [], "y": np.zeros(0, int), "p": np.zeros(0), "fold_id": np.zeros(0, int)}
-        for m in cfg.methods}
-    lml: dict = {m: [] for m in cfg.methods if m.startswith("gpc")}
-    bar = progress_bar(K * len(cfg.methods), "cross-validation (folds x methods)",
-                       unit="fit") if show_progress else None
+    plan = []
     for i in range(K):
         test, val = folds[i], folds[(i + 1) % K]
         train = np.sort(np.concatenate([folds[j] for j in range(K) if j not in (i, (i + 1) % K)]))
         fit_idx = stratified_subsample(train, y, cfg.max_train, rng)
         sel_idx = stratified_subsample(train, y, cfg.n_select, rng)
-        for m in cfg.methods:
-            X = ps.features(REPRESENTATION[m])
-            t0 = time.perf_counter()
-            params, val_auc = select_grid(m, X, y, sel_idx, val, cfg, seed)
-            select_s = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            clf = TraversabilityClassifier(m, params, random_state=seed).fit(X[fit_idx], y[fit_idx])
-            train_s = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            p = clf.predict_proba(X[test])
-            predict_s = time.perf_counter() - t0
-            summ = classification_summary(y[test], p)
-            summ.update({"fold": i, "params": params, "val_auc_grid": val_auc,
-                         "select_s": select_s, "train_s": train_s, "predict_s": predict_s,
-                         "n_train": int(fit_idx.size), "n_test": int(test.size),
-                         "fitted_params": clf.fitted_params_})
-            gt = ps.gt_untraversable
-            if gt.size and np.all(gt[test] >= 0) and np.unique(gt[test]).size == 2:
-                summ["roc_auc_vs_ground_truth"] = float(roc_auc_score(gt[test], p))
-            r = res[m]
-            r["folds"].append(summ)
-            r["y"] = np.concatenate([r["y"], y[test]])
-            r["p"] = np.concatenate([r["p"], p])
-            r["fold_id"] = np.concatenate([r["fold_id"], np.full(test.size, i)])
-            if m in lml and i < cfg.lml_folds:
-                for guard in ((True, False) if i == 0 else (True,)):
-                    lml[m].append(_lml_row(m, X, y, sel_idx, fit_idx, val, test, cfg, seed,
-                                           guard, i, val_auc, summ["roc_auc"], select_s))
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
-    return {"per_method": res, "lml": lml, "folds": [f.tolist() for f in folds]}
+        plan.append(_Fold(test, val, fit_idx, sel_idx))
+    return folds, plan
 
 
-def _lml_row(m: str, X: np.ndarray, y: np.ndarray, sel_idx: np.ndarray, fit_idx: np.ndarray,
-             val: np.ndarray, test: np.ndarray, cfg: ExperimentConfig, seed: int, guard: bool,
-             fold: int, grid_val_auc: float, grid_test_auc: float, grid_select_s: float) -> dict:
-    """The LML selection on one fold, scored as the grid's choice is."""
-    sel = select_lml(m, X, y, sel_idx, cfg, seed, guard=guard)
+def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progress: bool,
+                    run: TaskRunner) -> dict:
+    y = ps.y
+    folds, plan = _plan(y, cfg, seed)
+    K = cfg.n_folds
+    feats = {rep: ps.features(rep) for rep in sorted({REPRESENTATION[m] for m in cfg.methods})}
+    gt = ps.gt_untraversable
+    # 1. the grid search: every method's folds x grid points, one task per grid point
+    chosen: dict[tuple[int, str], tuple[dict, float, float]] = {}
+    for m in cfg.methods:
+        X = feats[REPRESENTATION[m]]
+        grids = [hyperparameter_grid(m, cfg, X[f.sel_idx]) for f in plan]
+        tasks, owner = [], []
+        for i, f in enumerate(plan):
+            for c in grid_chunks(m, grids[i]):
+                tasks.append((m, c, f.sel_idx, f.val, seed))
+                owner.append(i)
+        res = run.map(score_grid_points, tasks, shared={"X": X, "y": y},
+                      desc=f"{m} grid points ({K} folds)" if show_progress else None,
+                      unit="fit")
+        for i in range(K):
+            mine = [r for r, o in zip(res, owner, strict=True) if o == i]
+            params, val_auc = choose_grid_point(m, grids[i], [s for sc, _ in mine for s in sc])
+            chosen[(i, m)] = (params, val_auc, float(sum(t for _, t in mine)))
+    # 2. every fold's final models and, on the first lml_folds folds, the LML selections
+    keys = [(i, m) for i in range(K) for m in cfg.methods]
+    fits = run.map(_fit_and_test, [(m, chosen[(i, m)][0], plan[i].fit_idx, plan[i].test, seed)
+                                   for i, m in keys], shared={"y": y, **feats},
+                   desc="cross-validation (folds x methods)" if show_progress else None,
+                   unit="fit")
+    lml_keys = [(i, m, guard) for i in range(min(K, cfg.lml_folds)) for m in cfg.methods
+                if m.startswith("gpc") for guard in ((True, False) if i == 0 else (True,))]
+    lml_rows = run.map(_lml_task, [(m, plan[i], cfg, seed, guard) for i, m, guard in lml_keys],
+                       shared={"y": y, **feats},
+                       desc="LML selection (folds)" if show_progress and lml_keys else None,
+                       unit="fit")
+    res_m: dict[str, _MethodResult] = {
+        m: {"folds": [], "y": np.zeros(0, int), "p": np.zeros(0), "fold_id": np.zeros(0, int)}
+        for m in cfg.methods}
+    for (i, m), (p, fitted, train_s, predict_s) in zip(keys, fits, strict=True):
+        test = plan[i].test
+        params, val_auc, select_s = chosen[(i, m)]
+        summ = classification_summary(y[test], p)
+        summ.update({"fold": i, "params": params, "val_auc_grid": val_auc,
+                     "select_s": select_s, "train_s": train_s, "predict_s": predict_s,
+                     "n_train": int(plan[i].fit_idx.size), "n_test": int(test.size),
+                     "fitted_params": fitted})
+        if gt.size and np.all(gt[test] >= 0) and np.unique(gt[test]).size == 2:
+            summ["roc_auc_vs_ground_truth"] = float(roc_auc_score(gt[test], p))
+        r = res_m[m]
+        r["folds"].append(summ)
+        r["y"] = np.concatenate([r["y"], y[test]])
+        r["p"] = np.concatenate([r["p"], p])
+        r["fold_id"] = np.concatenate([r["fold_id"], np.full(test.size, i)])
+    lml: dict = {m: [] for m in cfg.methods if m.startswith("gpc")}
+    for (i, m, guard), row in zip(lml_keys, lml_rows, strict=True):
+        params, val_auc, select_s = chosen[(i, m)]
+        va, ta = row.pop("val_auc"), row.pop("test_auc")  # the serial protocol's key order
+        row.update({"fold": i, "guard": guard, "val_auc": va, "test_auc": ta,
+                    "grid_val_auc": val_auc,
+                    "grid_test_auc": res_m[m]["folds"][i]["roc_auc"],
+                    "grid_select_s": select_s})
+        lml[m].append(row)
+    return {"per_method": res_m, "lml": lml, "folds": [f.tolist() for f in folds]}
+
+
+def _features(m: str, feats: dict) -> np.ndarray:
+    return feats[REPRESENTATION[m]]
+
+
+def _fit_and_test(m: str, params: dict, fit_idx: np.ndarray, test: np.ndarray, seed: int, *,
+                  y: np.ndarray, **feats: np.ndarray) -> tuple[np.ndarray, dict, float, float]:
+    """Task: one fold's final model of method ``m``; its test probabilities, fitted parameters
+    and the fit's and the prediction's seconds."""
+    X = _features(m, feats)
+    t0 = time.perf_counter()
+    clf = TraversabilityClassifier(m, params, random_state=seed).fit(X[fit_idx], y[fit_idx])
+    train_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    p = clf.predict_proba(X[test])
+    return p, clf.fitted_params_, train_s, time.perf_counter() - t0
+
+
+def _lml_task(m: str, fold: _Fold, cfg: ExperimentConfig, seed: int, guard: bool, *,
+              y: np.ndarray, **feats: np.ndarray) -> dict:
+    """Task: the LML selection on one fold, scored as the grid's choice is."""
+    X = _features(m, feats)
+    sel = select_lml(m, X, y, fold.sel_idx, cfg, seed, guard=guard)
     fixed = {k: sel[k] for k in ("theta1", "theta2", "theta3", "theta4")}
-    c2 = TraversabilityClassifier(m, fixed, random_state=seed).fit(X[fit_idx], y[fit_idx])
-    sel.update({"fold": fold, "guard": guard,
-                "val_auc": roc_auc_or_nan(y[val], c2.predict_proba(X[val])),
-                "test_auc": roc_auc_or_nan(y[test], c2.predict_proba(X[test])),
-                "grid_val_auc": grid_val_auc, "grid_test_auc": grid_test_auc,
-                "grid_select_s": grid_select_s})
+    c2 = TraversabilityClassifier(m, fixed, random_state=seed).fit(X[fold.fit_idx],
+                                                                  y[fold.fit_idx])
+    sel.update({"val_auc": roc_auc_or_nan(y[fold.val], c2.predict_proba(X[fold.val])),
+                "test_auc": roc_auc_or_nan(y[fold.test], c2.predict_proba(X[fold.test]))})
     return sel
 
 

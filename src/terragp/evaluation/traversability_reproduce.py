@@ -26,11 +26,13 @@ import platform
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from terragp._outdir import atomic_write, check_output_file, prepare_output_dir
 from terragp._progress import in_chunks, stage
+from terragp._scheduler import check_scheduler
 from terragp._threads import limit_blas_threads
 from terragp.errors import InputError
 from terragp.evaluation import traversability_plots as plots
@@ -173,7 +175,8 @@ def draw_map(model_path: str | Path | TraversabilityModel, log_path: str | Path,
 
 
 def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_state: int = 0,
-                             force: bool = False, config: ExperimentConfig | None = None) -> dict:
+                             force: bool = False, config: ExperimentConfig | None = None,
+                             scheduler: Any = None) -> dict:
     """Reproduce seed 000's experiment on a simulated demonstration; write report and figures.
 
     Parameters
@@ -192,12 +195,16 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
     force : bool
         Overwrite a folder that already holds a report.
     config : ExperimentConfig, optional
+    scheduler : None, str or dask.distributed.Client
+        Where the cross-validation's fits run (:func:`cross_validate`; the same metrics
+        wherever: ``"local"``, ``"tcp://HOST:PORT"``, default serial).
 
     Returns
     -------
     dict
         The content of ``metrics.json``.
     """
+    scheduler = check_scheduler(scheduler)  # before anything is written
     seed = int(random_state)
     out = prepare_output_dir(out_dir, force)
     if config is None:
@@ -212,7 +219,7 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
         arena = arena_from_log(log)  # the simulator's ground truth, to score against
         ps = build_patch_set(log, arena=arena)
     with stage("cross_validation", timings):
-        cv = cross_validate(ps, config, random_state=seed)
+        cv = cross_validate(ps, config, random_state=seed, scheduler=scheduler)
     agg = summarize_folds(cv)
     lml = summarize_lml(cv)
     with stage("map", timings), limit_blas_threads(config.blas_threads):

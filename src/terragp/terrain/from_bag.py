@@ -100,7 +100,8 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
                                   random_state: int = 0, force: bool = False,
                                   params: dict | None = None,
                                   selection: str = "grid", max_train: int | None = 2000,
-                                  n_select: int = 400, show_progress: bool = False) -> dict:
+                                  n_select: int = 400, show_progress: bool = False,
+                                  scheduler: Any = None) -> dict:
     """Train a traversability model on a demonstration bag and save it.
 
     The bag is read with :func:`terragp.io.read_demonstration_log` (``config.topics``,
@@ -138,6 +139,9 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
     n_select : int
         Patches that score each grid point (or feed the LML optimisation).
     show_progress : bool
+    scheduler : None, str, dask.distributed.Client or TaskRunner
+        Where the grid search's fits run (:func:`terragp.terrain.selection.select_grid`: the
+        same model wherever; default here, serial).
 
     Returns
     -------
@@ -192,7 +196,7 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
         X = ps.features(REPRESENTATION[method])
         fit = fit_traversability(X, y, method, params=params, selection=selection,
                                  max_train=max_train, n_select=n_select,
-                                 random_state=int(random_state))
+                                 random_state=int(random_state), scheduler=scheduler)
         times["select_s"], times["train_s"] = fit.select_s, fit.train_s
         idx = fit.train_index
         training = {"source": "bag", "n_patches": len(ps), "n_untraversable": n_pos,

@@ -13,7 +13,10 @@ and ``train --bag``):
 
 * :func:`select_hyperparameters`: one call, ``"grid"`` or ``"lml"`` (always guarded), on a
   stratified split of one labelled set;
-* :func:`select_grid`, :func:`select_lml`: the two selections on given index sets;
+* :func:`select_grid`, :func:`select_lml`: the two selections on given index sets; the grid
+  search's points are independent tasks (:func:`score_grid_points`, chosen among by
+  :func:`choose_grid_point`) that run here or on a Dask cluster (``scheduler=``,
+  :mod:`terragp._scheduler`) with the same result;
 * :func:`hyperparameter_grid`, :func:`stratified_subsample`, :func:`median_sq_dist`,
   :func:`roc_auc_or_nan`, their building blocks (BLAS threads are capped by
   :func:`terragp._threads.limit_blas_threads`).
@@ -32,8 +35,8 @@ from typing import Any
 import numpy as np
 from sklearn.metrics import roc_auc_score
 
-from terragp._progress import progress
 from terragp._rng import RNGLike, as_generator
+from terragp._scheduler import task_runner
 from terragp.errors import InputError
 from terragp.terrain.classifiers import (
     REPRESENTATION,
@@ -50,12 +53,15 @@ __all__ = [
     "SELECTIONS",
     "SelectionConfig",
     "check_selection",
+    "choose_grid_point",
+    "grid_chunks",
     "hyperparameter_grid",
     "median_sq_dist",
     "roc_auc_or_nan",
     "select_grid",
     "select_hyperparameters",
     "select_lml",
+    "score_grid_points",
     "stratified_subsample",
 ]
 
@@ -175,7 +181,7 @@ def hyperparameter_grid(method: str, cfg: Any, X: np.ndarray) -> list[dict]:
 
 
 def select_grid(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray, val: np.ndarray,
-                cfg: Any, random_state: int = 0) -> tuple[dict, float]:
+                cfg: Any, random_state: int = 0, scheduler: Any = None) -> tuple[dict, float]:
     """The grid point with the best validation ROC AUC (seed 000, Sec. V).
 
     Parameters
@@ -190,6 +196,10 @@ def select_grid(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray, val:
     cfg : SelectionConfig or ExperimentConfig
     random_state : int
         The GPC fits' ``random_state``.
+    scheduler : None, str, dask.distributed.Client or TaskRunner
+        Where the grid points' fits run (:mod:`terragp._scheduler`: ``None`` here, one after
+        the other; ``"local"``, ``"tcp://HOST:PORT"`` or a client: one Dask task per grid
+        point). The choice is the same wherever they run.
 
     Returns
     -------
@@ -207,19 +217,55 @@ def select_grid(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray, val:
     latent mean; issue 10).
     """
     grid = hyperparameter_grid(method, cfg, X[sel])
-    if method.endswith("_robust"):
-        return _select_robust(method, X, y, sel, val, grid, random_state)
-    best, best_auc, best_acc = grid[0], -np.inf, -np.inf
-    if method == "heuristic_gestalt":
-        for params in grid:
+    chunks = grid_chunks(method, grid)
+    with task_runner(scheduler, blas_threads=None if scheduler is None else 1) as run:
+        res = run.map(score_grid_points, [(method, c, sel, val, random_state) for c in chunks],
+                      shared={"X": X, "y": y},
+                      desc=None if method == "heuristic_gestalt" else f"{method} grid points",
+                      unit="fit")
+    return choose_grid_point(method, grid, [s for scores, _ in res for s in scores])
+
+
+def grid_chunks(method: str, grid: list[dict]) -> list[list[dict]]:
+    """The grid cut into tasks: one grid point (one fit) per task, or the heuristic's whole
+    grid in one task (its points only threshold the validation patches)."""
+    return [grid] if method == "heuristic_gestalt" else [[g] for g in grid]
+
+
+def score_grid_points(method: str, points: list[dict], sel: np.ndarray, val: np.ndarray,
+                      random_state: int, *, X: np.ndarray,
+                      y: np.ndarray) -> tuple[list[tuple[float, float]], float]:
+    """Validation scores of some grid points: the task of :func:`select_grid`.
+
+    Each point is fitted on ``X[sel]`` (the GPC with ``random_state``) and scored on ``X[val]``;
+    nothing depends on which points share the call or in which order calls run.
+
+    Parameters
+    ----------
+    method : str
+    points : list of dict
+        Grid points (from :func:`hyperparameter_grid`).
+    sel, val : ndarray of int
+        Fitting and validation indices.
+    random_state : int
+    X : ndarray (N, D)
+    y : ndarray (N,) of {0, 1}
+
+    Returns
+    -------
+    scores : list of (float, float)
+        Per point: ``(roc_auc, accuracy)`` for the heuristic, ``(log_loss, roc_auc)`` for the
+        ``*_robust`` methods (see :func:`select_grid`), ``(roc_auc, nan)`` otherwise.
+    seconds : float
+        Wall-clock time of the call.
+    """
+    t0 = time.perf_counter()
+    out = []
+    for params in points:
+        if method == "heuristic_gestalt":
             p = HeuristicGestalt(**params).predict_proba(X[val])[:, 1]
-            auc = roc_auc_or_nan(y[val], p)
-            acc = float(np.mean((p > 0.5) == y[val]))
-            if auc > best_auc + 1e-12 or (abs(auc - best_auc) <= 1e-12 and acc > best_acc):
-                best, best_auc, best_acc = params, auc, acc
-        return best, best_auc
-    for params in progress(grid, f"{method} grid points"):
-        if method.startswith("svm"):
+            out.append((roc_auc_or_nan(y[val], p), float(np.mean((p > 0.5) == y[val]))))
+        elif method.startswith("svm"):
             from sklearn.pipeline import make_pipeline
             from sklearn.preprocessing import StandardScaler
             from sklearn.svm import SVC
@@ -227,31 +273,46 @@ def select_grid(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray, val:
             # AUC needs only a ranking: the decision function ranks as the calibrated sigmoid does
             svc = make_pipeline(StandardScaler(), SVC(C=params["C"], gamma=params["gamma"]))
             svc.fit(X[sel], y[sel])
-            auc = roc_auc_or_nan(y[val], svc.decision_function(X[val]))
+            out.append((roc_auc_or_nan(y[val], svc.decision_function(X[val])), float("nan")))
         else:
             clf = TraversabilityClassifier(method, params, random_state=random_state).fit(
                 X[sel], y[sel])
-            auc = roc_auc_or_nan(y[val], clf.predict_proba(X[val]))
-        if auc > best_auc:
+            p = clf.predict_proba(X[val])
+            if method.endswith("_robust"):
+                eps = float(clf.fitted_params_.get("epsilon", 0.0))
+                q = np.clip(0.5 * eps + (1.0 - eps) * p, 1e-12, 1.0 - 1e-12)
+                yv = y[val]
+                loss = -float(np.mean(yv * np.log(q) + (1 - yv) * np.log1p(-q)))
+                out.append((loss, roc_auc_or_nan(yv, p)))
+            else:
+                out.append((roc_auc_or_nan(y[val], p), float("nan")))
+    return out, time.perf_counter() - t0
+
+
+def choose_grid_point(method: str, grid: list[dict],
+                      scores: list[tuple[float, float]]) -> tuple[dict, float]:
+    """The winner of :func:`select_grid` among ``grid`` scored by :func:`score_grid_points`.
+
+    The best validation ROC AUC, the first in grid order on ties (NaN never wins); the
+    heuristic breaks ties (within 1e-12) by accuracy; the ``*_robust`` methods take the least
+    log loss. Returns the winner and its validation ROC AUC.
+    """
+    if len(scores) != len(grid):
+        raise ValueError(f"{len(scores)} scores for {len(grid)} grid points")
+    best = grid[0]
+    if method.endswith("_robust"):
+        best_loss, best_auc = np.inf, float("nan")
+        for params, (loss, auc) in zip(grid, scores, strict=True):
+            if loss < best_loss:
+                best, best_loss, best_auc = params, loss, auc
+        return best, best_auc
+    best_auc, best_acc = -np.inf, -np.inf
+    for params, (auc, acc) in zip(grid, scores, strict=True):
+        if method == "heuristic_gestalt":
+            if auc > best_auc + 1e-12 or (abs(auc - best_auc) <= 1e-12 and acc > best_acc):
+                best, best_auc, best_acc = params, auc, acc
+        elif auc > best_auc:
             best, best_auc = params, auc
-    return best, best_auc
-
-
-def _select_robust(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray,
-                   val: np.ndarray, grid: list[dict], random_state: int) -> tuple[dict, float]:
-    """The grid point of a ``*_robust`` method with the least validation log loss of the
-    label probability (see :func:`select_grid`); returns it with its validation ROC AUC."""
-    best, best_loss, best_auc = grid[0], np.inf, float("nan")
-    for params in progress(grid, f"{method} grid points"):
-        clf = TraversabilityClassifier(method, params, random_state=random_state).fit(
-            X[sel], y[sel])
-        p = clf.predict_proba(X[val])
-        eps = float(clf.fitted_params_.get("epsilon", 0.0))
-        q = np.clip(0.5 * eps + (1.0 - eps) * p, 1e-12, 1.0 - 1e-12)
-        yv = y[val]
-        loss = -float(np.mean(yv * np.log(q) + (1 - yv) * np.log1p(-q)))
-        if loss < best_loss:
-            best, best_loss, best_auc = params, loss, roc_auc_or_nan(yv, p)
     return best, best_auc
 
 
@@ -345,7 +406,7 @@ def check_selection(method: str, selection: str) -> str:
 
 def select_hyperparameters(method: str, X: np.ndarray, y: np.ndarray, *,
                            selection: str = "grid", random_state: int = 0, n_select: int = 400,
-                           cfg: Any = None) -> tuple[dict, dict]:
+                           cfg: Any = None, scheduler: Any = None) -> tuple[dict, dict]:
     """Hyperparameters of ``method`` for one labelled set, as every training path chooses them.
 
     ``"grid"``: the first split of ``min(10, smallest class)`` stratified folds validates, a
@@ -366,6 +427,8 @@ def select_hyperparameters(method: str, X: np.ndarray, y: np.ndarray, *,
         Patches per grid-point fit (or for the LML optimisation); at least 20.
     cfg : SelectionConfig or ExperimentConfig, optional
         Defaults to ``SelectionConfig()``.
+    scheduler : None, str, dask.distributed.Client or TaskRunner
+        Where the grid search's fits run (:func:`select_grid`; the same choice wherever).
 
     Returns
     -------
@@ -407,7 +470,7 @@ def select_hyperparameters(method: str, X: np.ndarray, y: np.ndarray, *,
                           random_state=random_state)
     tr, val = next(iter(skf.split(np.zeros(y.size), y)))
     sel = stratified_subsample(tr, y, int(n_select), as_generator(random_state))
-    params, val_auc = select_grid(method, X, y, sel, val, cfg, random_state)
+    params, val_auc = select_grid(method, X, y, sel, val, cfg, random_state, scheduler)
     how = ("grid search on validation log loss of the label probability"
            if method.endswith("_robust") else "grid search on validation ROC AUC")
     return dict(params), {"selection": how,

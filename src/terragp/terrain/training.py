@@ -22,6 +22,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -82,7 +83,8 @@ def fit_traversability(X: np.ndarray, y: np.ndarray, method: str = "gpc_height",
                        params: dict | None = None, selection: str = "grid",
                        max_train: int | None = 2000, n_select: int = 400,
                        random_state: int = 0, blas_threads: int | None = 1,
-                       selection_config=None, half_turn: bool = False) -> TraversabilityFit:
+                       selection_config=None, half_turn: bool = False,
+                       scheduler: Any = None) -> TraversabilityFit:
     """Choose hyperparameters (unless given) and fit one method on a labelled set.
 
     Parameters
@@ -118,6 +120,9 @@ def fit_traversability(X: np.ndarray, y: np.ndarray, method: str = "gpc_height",
         tests/terrain/test_headings.py). Twice the points (8 x the O(n^3) fit); GESTALT
         statistics do not change under a half turn, so there it would only duplicate points and
         is refused. ``train_index`` stays the subsample.
+    scheduler : None, str, dask.distributed.Client or TaskRunner
+        Where the grid search's fits run (:func:`terragp.terrain.selection.select_grid`: the
+        same choice wherever; default here, serial).
 
     Returns
     -------
@@ -141,7 +146,7 @@ def fit_traversability(X: np.ndarray, y: np.ndarray, method: str = "gpc_height",
         if params is None:
             params, info = select_hyperparameters(method, X, y, selection=selection,
                                                   random_state=seed, n_select=int(n_select),
-                                                  cfg=selection_config)
+                                                  cfg=selection_config, scheduler=scheduler)
         else:
             params, info = dict(params), {"selection": "given"}
         select_s = time.perf_counter() - t0
@@ -159,7 +164,7 @@ def train_traversability_from_patches(patches_path: str | Path, out_path: str | 
                                       method: str = "gpc_height", params: dict | None = None,
                                       max_train: int | None = 2000, random_state: int = 0,
                                       force: bool = False, n_select: int = 400,
-                                      selection: str = "grid") -> dict:
+                                      selection: str = "grid", scheduler: Any = None) -> dict:
     """Train one method on a patch set file and write the model file.
 
     The model file is a ``terragp-model`` of kind ``"traversability"``
@@ -186,6 +191,8 @@ def train_traversability_from_patches(patches_path: str | Path, out_path: str | 
         Patches that score each grid point (or feed the LML optimisation).
     selection : {"grid", "lml"}
         See :func:`fit_traversability`.
+    scheduler : None, str, dask.distributed.Client or TaskRunner
+        Where the grid search's fits run (see :func:`fit_traversability`).
 
     Returns
     -------
@@ -204,16 +211,18 @@ def train_traversability_from_patches(patches_path: str | Path, out_path: str | 
     with output_lock(out_path):  # a second command writing this model fails at once
         check_output_file(out_path, force)
         return _train_from_patches(patches_path, out_path, method, params, max_train,
-                                   random_state, force, n_select, selection)
+                                   random_state, force, n_select, selection, scheduler)
 
 
 def _train_from_patches(patches_path: str | Path, out_path: str | Path, method: str,
                         params: dict | None, max_train: int | None, random_state: int,
-                        force: bool, n_select: int, selection: str) -> dict:
+                        force: bool, n_select: int, selection: str,
+                        scheduler: Any = None) -> dict:
     ps = PatchSet.load(patches_path)
     X, y = ps.features(REPRESENTATION[method]), ps.y
     fit = fit_traversability(X, y, method, params=params, selection=selection,
-                             max_train=max_train, n_select=n_select, random_state=random_state)
+                             max_train=max_train, n_select=n_select, random_state=random_state,
+                             scheduler=scheduler)
     idx = fit.train_index
     training = {"source": "patch set", "patch_set": str(patches_path), "n_patches": len(ps),
                 "n_untraversable": int(ps.untraversable.sum()), "counts": ps.counts,
