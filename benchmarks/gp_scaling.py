@@ -46,6 +46,7 @@ import argparse
 import importlib.util
 import math
 import multiprocessing as mp
+import os
 import queue
 import resource
 import statistics
@@ -191,9 +192,10 @@ def _fit_svgp(args, X, y, Xs):
 
 
 def _child(row, args, X, y, Xs, ys, q):
+    import scipy.linalg  # noqa: F401  (its own OpenBLAS: loaded before the cap below)
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(args.threads)  # BLAS and OpenMP pools of this process
+    threadpool_limits(args.threads)  # every BLAS and OpenMP pool loaded by now
     try:
         if row == "sklearn exact":
             out = _fit_sklearn(args, X, y, Xs)
@@ -298,6 +300,8 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", metavar="FILE.png", help="fit time against n, log axes")
     args = ap.parse_args(argv)
     sizes = sorted(set(args.sizes))
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(args.threads)  # inherited by every row's process
     pool = max(args.pool, *sizes)
 
     X, y, Xs, ys = make_problem(pool, args.n_test, args.d, args.seed)
