@@ -179,16 +179,79 @@ def test_cli_refuses_a_bad_scheduler_in_one_line(tmp_path, capsys):
     assert not (tmp_path / "m.npz").exists()
 
 
+def _plain_bags(tmp_path):
+    """Two demonstration bags of the plain rosbags writer (tests/terrain/plain_demo.py): the
+    same drive, so each gives the same patches."""
+    import importlib.util
+    import shutil
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "_terragp_plain_demo_sched", Path(__file__).parents[1] / "terrain" / "plain_demo.py")
+    plain_demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(plain_demo)
+    a = plain_demo.write_plain_demonstration(tmp_path / "a", "mcap")
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    return a, b
+
+
+def test_multi_bag_training_refusals(tmp_path):
+    from terragp.terrain.multi_bag import train_traversability_from_bags
+
+    with pytest.raises(InputError, match="no bag to train on"):
+        train_traversability_from_bags([], tmp_path / "m.npz")
+    (tmp_path / "a").mkdir()
+    with pytest.raises(InputError, match="is given twice"):
+        train_traversability_from_bags([tmp_path / "a", str(tmp_path / "." / "a")],
+                                       tmp_path / "m.npz")
+    assert not (tmp_path / "m.npz").exists()
+
+
 @needs_dask
-def test_cli_train_on_a_local_cluster_writes_the_serial_model(tmp_path, capsys):
+def test_multi_bag_training_on_a_cluster_fits_the_serial_model(tmp_path, client):
+    """Several bags: one task per bag's patches; the model is what the serial pipeline fits on
+    the bags' patches in the order given."""
+    from terragp.config import Config
+    from terragp.terrain.model import load_traversability_model
+    from terragp.terrain.multi_bag import (
+        bag_patch_set,
+        concatenate_patch_sets,
+        train_traversability_from_bags,
+    )
+    from terragp.terrain.training import fit_traversability
+
+    a, b = _plain_bags(tmp_path)
+    got = train_traversability_from_bags([a, b], tmp_path / "m.npz", method="svm_gestalt",
+                                         n_select=60, max_train=200, random_state=4,
+                                         scheduler=client)
+    one, _ = bag_patch_set(str(a), config=Config())  # b is a copy of a: the same patches
+    ps = concatenate_patch_sets([one, one])
+    fit = fit_traversability(ps.gestalt, ps.y, "svm_gestalt", max_train=200, n_select=60,
+                             random_state=4)
+    assert [x["n_patches"] for x in got["bags"]] == [len(one)] * 2 == [233, 233]
+    assert got["n_patches"] == 466 and got["n_untraversable"] == 94
+    assert got["params"] == fit.params and got["n_train"] == fit.train_index.size
+    tm = load_traversability_model(tmp_path / "m.npz")
+    assert tm.header["meta"]["training"]["source"] == "bags"
+    assert [x["bag"] for x in tm.header["meta"]["training"]["bags"]] == [str(a), str(b)]
+    X = ps.gestalt[fit.train_index]
+    np.testing.assert_array_equal(tm.classifier.predict_proba(X),
+                                  fit.classifier.predict_proba(X))
+
+
+@needs_dask
+def test_cli_train_on_a_local_cluster_of_processes(tmp_path, capsys):
+    """--scheduler local:1: a worker process of its own runs the grid search's task (the task
+    function travels by name and the data by pickle); the model is the serial one."""
     from terragp.cli import main
 
     f = _synthetic(seed=3).save(tmp_path / "ps.npz")
     out = {}
-    for where in ("serial", "local:2"):
+    for where in ("serial", "local:1"):
         assert main(["traversability", "train", "--patches", str(f), "--out",
-                     str(tmp_path / f"{where[:5]}.npz"), "--n-select", "60", "--max-train", "80",
-                     "--seed", "4", "--scheduler", where, "--json"]) == 0
+                     str(tmp_path / f"{where[:5]}.npz"), "--method", "heuristic_gestalt",
+                     "--n-select", "60", "--seed", "4", "--scheduler", where, "--json"]) == 0
         out[where] = json.loads(capsys.readouterr().out)
-    a, b = out["serial"], out["local:2"]
+    a, b = out["serial"], out["local:1"]
     assert a["params"] == b["params"] and a["training_data_sha256"] == b["training_data_sha256"]

@@ -124,11 +124,21 @@ def _patches(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.bag is not None and len(args.bag) > 1:
+        from terragp.terrain.multi_bag import train_traversability_from_bags
+
+        res = train_traversability_from_bags(
+            args.bag, args.out, config=config_from_args(args), method=args.method,
+            random_state=args.seed, force=args.force, selection=args.selection,
+            max_train=args.max_train, n_select=args.n_select, scheduler=args.scheduler)
+        emit(args, res, f"wrote the {res['method']} model {res['model']} "
+             f"({len(res['bags'])} bags, {res['n_patches']} patches)")
+        return 0
     if args.bag is not None:
         from terragp.terrain.from_bag import train_traversability_from_bag
 
         res = train_traversability_from_bag(
-            args.bag, args.out, config=config_from_args(args), method=args.method,
+            args.bag[0], args.out, config=config_from_args(args), method=args.method,
             random_state=args.seed, force=args.force, selection=args.selection,
             max_train=args.max_train, n_select=args.n_select,
             show_progress=progress_enabled(), scheduler=args.scheduler)
@@ -247,8 +257,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "traversability; either kind of training gives the same file format.")
     src = t.add_mutually_exclusive_group(required=True)
     src.add_argument("--patches", metavar="PATCHES", help="patch set (.npz)")
-    src.add_argument("--bag", metavar="BAG",
-                     help="demonstration bag: ROS 1 .bag or ROS 2 folder (sqlite3, MCAP)")
+    src.add_argument("--bag", metavar="BAG", nargs="+",
+                     help="demonstration bag(s): ROS 1 .bag or ROS 2 folder (sqlite3, MCAP); "
+                     "several bags train one model on all of their patches, each bag's "
+                     "patches built as its own task (--scheduler)")
     t.add_argument("--out", required=True, metavar="MODEL",
                    help="model file to write (.npz, no pickle)")
     t.add_argument("--method", default="gpc_height", choices=list(METHODS),
