@@ -170,6 +170,22 @@ class TaskRunner:
         """Whether tasks run on a Dask cluster."""
         return self.client is not None
 
+    @property
+    def n_slots(self) -> int:
+        """Tasks that can run at once: 1 here, the workers' threads on a cluster."""
+        if self.client is None:
+            return 1
+        return max(1, int(sum(self.client.nthreads().values())))
+
+    def chunk_size(self, n_items: int, per_slot: int = 8) -> int:
+        """Items per task when ``n_items`` small items are cut into tasks: 1 here; on a cluster
+        about ``per_slot`` tasks per slot, so that each task is long next to Dask's round trip
+        (about a millisecond on an idle machine, far more on a loaded one) while every worker
+        still gets several."""
+        if self.client is None or n_items <= 0:
+            return 1
+        return max(1, n_items // (per_slot * self.n_slots))
+
     def map(self, fn: Callable[..., Any], tasks: Sequence[tuple], shared: dict | None = None,
             desc: str | None = None, unit: str = "task") -> list:
         """``[fn(*args, **shared) for args in tasks]``, wherever the tasks run.

@@ -126,8 +126,10 @@ def cross_validate(ps: PatchSet, cfg: ExperimentConfig | None = None, random_sta
         Where the fits run (:mod:`terragp._scheduler`): ``None`` (or ``"serial"``) here, one
         after the other; ``"local"`` / ``"local:N"`` a Dask LocalCluster of this machine (2
         worker processes by default); ``"tcp://HOST:PORT"`` a running Dask cluster; or a
-        ``dask.distributed.Client``. The tasks are the folds x grid points of every method,
-        then the folds x methods' final fits and the LML selections; each takes its seed from
+        ``dask.distributed.Client``. The tasks are the folds x grid points of every method (on a
+        cluster a few consecutive grid points of one fold per task, about 8 tasks per worker
+        thread and method, so that each is long next to Dask's round trip), then the folds x
+        methods' final fits and the LML selections; each takes its seed from
         ``random_state`` and its subsamples from the plan drawn here first, so the result is
         the serial one, number for number (only the times differ).
 
@@ -200,9 +202,10 @@ def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progres
     for m in cfg.methods:
         X = feats[REPRESENTATION[m]]
         grids = [hyperparameter_grid(m, cfg, X[f.sel_idx]) for f in plan]
+        size = run.chunk_size(sum(len(g) for g in grids))  # 1 here; on a cluster, tasks >> RTT
         tasks, owner = [], []
         for i, f in enumerate(plan):
-            for c in grid_chunks(m, grids[i]):
+            for c in grid_chunks(m, grids[i], size):
                 tasks.append((m, c, f.sel_idx, f.val, seed))
                 owner.append(i)
         res = run.map(score_grid_points, tasks, shared={"X": X, "y": y},

@@ -217,8 +217,8 @@ def select_grid(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray, val:
     latent mean; issue 10).
     """
     grid = hyperparameter_grid(method, cfg, X[sel])
-    chunks = grid_chunks(method, grid)
     with task_runner(scheduler, blas_threads=None if scheduler is None else 1) as run:
+        chunks = grid_chunks(method, grid, run.chunk_size(len(grid)))
         res = run.map(score_grid_points, [(method, c, sel, val, random_state) for c in chunks],
                       shared={"X": X, "y": y},
                       desc=None if method == "heuristic_gestalt" else f"{method} grid points",
@@ -226,10 +226,14 @@ def select_grid(method: str, X: np.ndarray, y: np.ndarray, sel: np.ndarray, val:
     return choose_grid_point(method, grid, [s for scores, _ in res for s in scores])
 
 
-def grid_chunks(method: str, grid: list[dict]) -> list[list[dict]]:
-    """The grid cut into tasks: one grid point (one fit) per task, or the heuristic's whole
-    grid in one task (its points only threshold the validation patches)."""
-    return [grid] if method == "heuristic_gestalt" else [[g] for g in grid]
+def grid_chunks(method: str, grid: list[dict], size: int = 1) -> list[list[dict]]:
+    """The grid cut into tasks of ``size`` consecutive grid points (fits) each, or the
+    heuristic's whole grid in one task (its points only threshold the validation patches).
+    How the grid is cut changes nothing in the choice (:func:`choose_grid_point`)."""
+    if method == "heuristic_gestalt":
+        return [grid]
+    size = max(1, int(size))
+    return [grid[i:i + size] for i in range(0, len(grid), size)]
 
 
 def score_grid_points(method: str, points: list[dict], sel: np.ndarray, val: np.ndarray,
