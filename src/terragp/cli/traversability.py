@@ -58,11 +58,31 @@ def _default_flavour(bag: str, flavour: str | None) -> str:
     return "ros1" if Path(bag).suffix == ".bag" else "mcap"
 
 
+def _scheduler_arg(text: str) -> str:
+    """``--scheduler``'s ``type=``: refuse a malformed value (or Dask missing) at parse time."""
+    from terragp._scheduler import check_scheduler
+    from terragp.errors import InputError
+
+    try:
+        check_scheduler(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
+def _add_scheduler_argument(p: argparse.ArgumentParser) -> None:
+    from terragp._scheduler import SCHEDULER_HELP
+
+    p.add_argument("--scheduler", type=_scheduler_arg, default="serial", metavar="WHERE",
+                   help=SCHEDULER_HELP + "; the same result wherever the fits run "
+                   "(docs/scale-out.md)")
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     from terragp.evaluation.traversability_reproduce import reproduce_traversability
 
     m = reproduce_traversability(args.out, quick=args.quick, random_state=args.seed,
-                                 force=args.force)
+                                 force=args.force, scheduler=args.scheduler)
     from terragp.terrain.classifiers import METHODS
 
     methods = [k for k in METHODS if isinstance(m.get(k), dict)]
@@ -104,14 +124,24 @@ def _patches(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.bag is not None and len(args.bag) > 1:
+        from terragp.terrain.multi_bag import train_traversability_from_bags
+
+        res = train_traversability_from_bags(
+            args.bag, args.out, config=config_from_args(args), method=args.method,
+            random_state=args.seed, force=args.force, selection=args.selection,
+            max_train=args.max_train, n_select=args.n_select, scheduler=args.scheduler)
+        emit(args, res, f"wrote the {res['method']} model {res['model']} "
+             f"({len(res['bags'])} bags, {res['n_patches']} patches)")
+        return 0
     if args.bag is not None:
         from terragp.terrain.from_bag import train_traversability_from_bag
 
         res = train_traversability_from_bag(
-            args.bag, args.out, config=config_from_args(args), method=args.method,
+            args.bag[0], args.out, config=config_from_args(args), method=args.method,
             random_state=args.seed, force=args.force, selection=args.selection,
             max_train=args.max_train, n_select=args.n_select,
-            show_progress=progress_enabled())
+            show_progress=progress_enabled(), scheduler=args.scheduler)
         emit(args, res, f"wrote the {res['method']} model {res['model']}")
         return 0
     from terragp.terrain.training import train_traversability_from_patches
@@ -120,7 +150,7 @@ def _train(args: argparse.Namespace) -> int:
     res = train_traversability_from_patches(
         args.patches, args.out, method=args.method, max_train=args.max_train,
         random_state=args.seed, force=args.force, n_select=args.n_select,
-        selection=args.selection)
+        selection=args.selection, scheduler=args.scheduler)
     emit(args, res, f"wrote the {res['method']} model {res['path']}")
     return 0
 
@@ -190,6 +220,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_seed_argument(r, "the simulated world, the folds and the fits")
     r.add_argument("--out", default="traversability_report", help="output folder")
     r.add_argument("--force", action="store_true", help="overwrite an existing report")
+    _add_scheduler_argument(r)
     add_output_arguments(r)
     r.set_defaults(func=_reproduce)
 
@@ -226,8 +257,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "file of kind traversability; either kind of training gives the same file format.")
     src = t.add_mutually_exclusive_group(required=True)
     src.add_argument("--patches", metavar="PATCHES", help="patch set (.npz)")
-    src.add_argument("--bag", metavar="BAG",
-                     help="demonstration bag: ROS 1 .bag or ROS 2 folder (sqlite3, MCAP)")
+    src.add_argument("--bag", metavar="BAG", nargs="+",
+                     help="demonstration bag(s): ROS 1 .bag or ROS 2 folder (sqlite3, MCAP); "
+                     "several bags train one model on all of their patches, each bag's "
+                     "patches built as its own task (--scheduler)")
     t.add_argument("--out", required=True, metavar="MODEL",
                    help="model file to write (.npz, no pickle)")
     t.add_argument("--method", default="gpc_height", choices=list(METHODS),
@@ -243,6 +276,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "(GPC only) by Laplace-LML optimisation with the length-scale guard")
     add_seed_argument(t, "the subsample and the hyperparameter search")
     t.add_argument("--force", action="store_true", help="overwrite an existing model file")
+    _add_scheduler_argument(t)
     add_output_arguments(t)
     add_bag_config_arguments(t, DEMONSTRATION_FLAGS)
     t.set_defaults(func=_train)
