@@ -362,11 +362,12 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
         per_method[m] = r
     map_info = {"method": best, **per_method[best],
                 "recommended_by": RECOMMEND_CRITERION,
-                "patches": (f"by visit: each cell from the last {grid.config.history_frames} "
-                            "clouds up to the last one that saw it"
+                "patches": (f"by visit: each cell from the {grid.config.history_frames} "
+                            "clouds up to the one with the most points in it (all clouds "
+                            "where that leaves a patch incomplete)"
                             if config.map_patches == "visit" else "all clouds at once"),
                 "ground_truth_frame": (("odom: each cell through the odometry-to-world "
-                                        "transform at the stamp of its visit's last cloud"
+                                        "transform at the stamp of its visit's cloud"
                                         if grid.cell_stamp_ns is not None else
                                         "odom: each cell through the odometry-to-world "
                                         "transforms of the clouds whose points fall in it "
