@@ -222,3 +222,17 @@ def test_median_hyperparameters_geometric_arithmetic_and_mode():
                 {"C": 10.0, "eps": 0.1, "kind": "b"}]
     med = median_hyperparameters(per_fold)
     assert med == {"C": pytest.approx(10.0), "eps": pytest.approx(0.1), "kind": "b"}
+
+
+def test_map_caption_states_the_heading_rule():
+    from terragp.evaluation.traversability_plots import _heading_rule
+    from terragp.terrain.maps import TraversabilityMap
+
+    x = np.arange(3.0)
+    P = np.zeros((8, 3, 3))
+    every = TraversabilityMap(x, x, P[0], P[0], 0.0, probability_per_heading=P,
+                              headings_rad=np.arange(8) * np.pi / 4)
+    assert "worst of 8 headings" in _heading_rule(every)
+    assert "every 45 deg" in _heading_rule(every)
+    one = TraversabilityMap(x, x, P[0], P[0], np.pi / 2)
+    assert _heading_rule(one).startswith("one heading per cell, 90 deg")

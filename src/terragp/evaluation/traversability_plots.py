@@ -5,6 +5,7 @@ matplotlib is imported lazily with the Agg backend, so importing terragp never n
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -127,11 +128,14 @@ def traversability_figures(per_method: dict, out_dir: str | Path) -> dict:
 
 def _heading_rule(tmap: TraversabilityMap) -> str:
     """The caption's words for the heading(s) a map's cells were assessed at."""
-    rule = getattr(tmap, "heading_rule", None)
-    if rule:
-        return str(rule)
-    return (f"one heading per cell, {np.degrees(tmap.heading_rad):.0f} deg from +x of odom "
-            "(the robot is assumed to face +x)")
+    hd = np.degrees(tmap.headings)
+    if hd.size > 1:
+        return (f"the worst of {hd.size} headings per cell (every {360 / hd.size:.0f} deg from "
+                f"{hd[0]:.0f} deg of odom's +x): p is the largest over the headings with a "
+                "complete patch, and the ground truth is untraversable if the robot cannot stand "
+                "there at any of them")
+    return (f"one heading per cell, {hd[0]:.0f} deg from +x of odom (the robot is assumed to "
+            "face that way)")
 
 
 def _colorbar(fig, ax, im, label: str, ticks=None, ticklabels=None):
@@ -203,10 +207,12 @@ def traversability_map_figure(tmap: TraversabilityMap, log: DemonstrationLog,
                f"{_heading_rule(tmap)}. Blank: the cell's patch was not seen densely enough."
                + (" Ground truth: the simulator's, brought into odom through the estimated "
                   "trajectory." if ground_truth is not None else ""))
-    fig.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.01, 0.04), ncol=2,
+    fig.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.01, 0.065), ncol=2,
                fontsize=8, frameon=False)
-    fig.text(0.01, 0.012, caption, fontsize=7.5, ha="left", va="bottom")
-    fig.tight_layout(rect=(0, 0.13, 1, 0.96))
+    width_chars = int(fig.get_figwidth() * 17)  # about 17 characters per inch at 7.5 pt
+    fig.text(0.01, 0.012, textwrap.fill(caption, width_chars), fontsize=7.5, ha="left",
+             va="bottom")
+    fig.tight_layout(rect=(0, 0.15, 1, 0.96))
     fig.savefig(out_png, dpi=110)
     plt.close(fig)
     return Path(out_png)
