@@ -102,7 +102,9 @@ def test_quick_reproduction_end_to_end(tmp_path):
             assert 0.0 <= r[key] <= 1.0, (k, key)
         assert set(r["roc_auc_vs_ground_truth_by_frame"]) == {"odom", "rigid", "world"}
         assert r["validation_log_loss"] > 0
-    best = min(METHODS, key=lambda k: mp["per_method"][k]["validation_log_loss"])
+    cand = [k for k in METHODS if mp["per_method"][k]["candidate"]]
+    assert sorted(cand) == sorted(k for k in METHODS if k.endswith("_robust"))
+    best = min(cand, key=lambda k: mp["per_method"][k]["validation_label_log_loss"])
     assert mp["method"] == best  # the recommendation is the validation criterion's choice
     for key in keys:
         assert mp[key] == mp["per_method"][best][key]
