@@ -113,6 +113,25 @@ def positive_W(d2: np.ndarray, d3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.where(neg, 0.0, W), np.where(neg, 0.0, d3)
 
 
+
+def halving_step(a: np.ndarray, Ka: np.ndarray, da: np.ndarray, Kda: np.ndarray, psi: float,
+                 psi_of, max_halvings: int = 30):
+    """The Newton step of RW Alg. 3.1 / 3.3 with step halving: the largest ``2^-j`` (``j <
+    max_halvings``) whose ``Psi(a + s da)`` does not decrease (to 1e-12 relative), else the
+    last one tried. ``psi_of(a, Ka)`` evaluates ``Psi``; ``Ka`` may be ``K a + m`` (the latent)
+    or ``K a``, whichever ``psi_of`` takes. Returns ``(step, a_new, Ka_new, psi_new)``; every
+    mode finding of :mod:`terragp.gp.inference` and :mod:`terragp.gp.sparse_inference` uses
+    it."""
+    step = 1.0
+    for _ in range(max_halvings):
+        a_try = a + step * da
+        Ka_try = Ka + step * Kda
+        psi_try = psi_of(a_try, Ka_try)
+        if psi_try >= psi - 1e-12 * max(1.0, abs(psi)):
+            break
+        step *= 0.5
+    return step, a_try, Ka_try, psi_try
+
 def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Likelihood, *,
                    a0: np.ndarray | None = None, tol: float = 1e-10, max_iter: int = 100,
                    solver: str = "auto", cg_tol: float = 1e-9, max_cg: int | None = None,
@@ -189,14 +208,8 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
             n_mv += 1
         else:  # K a_new = K b - K W^1/2 z: CG formed K W^1/2 z already
             Kda = Kb - KsWz - Ka
-        step = 1.0
-        for _ in range(30):  # step halving: Psi must not decrease
-            a_try = a + step * da
-            Ka_try = Ka + step * Kda
-            psi_try = psi_of(a_try, Ka_try)
-            if psi_try >= psi - 1e-12 * max(1.0, abs(psi)):
-                break
-            step *= 0.5
+        # step halving: Psi must not decrease
+        step, a_try, Ka_try, psi_try = halving_step(a, Ka, da, Kda, psi, psi_of)
         df = float(np.max(np.abs(step * Kda))) if n else 0.0
         gain = psi_try - psi
         a, Ka, psi = a_try, Ka_try, psi_try
@@ -426,14 +439,8 @@ def laplace_multiclass(K: np.ndarray, Y: np.ndarray, M: np.ndarray, *,
         a_new = b - c_ + np.stack([E[c] @ t for c in range(C)], axis=1)  # line 14
         da = a_new - a
         Kda = K @ da
-        step = 1.0
-        for _ in range(30):
-            a_try = a + step * da
-            F_try = F + step * Kda
-            psi_try = _softmax_terms(Y, F_try, M, a_try)
-            if psi_try >= psi - 1e-12 * max(1.0, abs(psi)):
-                break
-            step *= 0.5
+        step, a_try, F_try, psi_try = halving_step(
+            a, F, da, Kda, psi, lambda a_, F_: _softmax_terms(Y, F_, M, a_))
         gain = psi_try - psi
         dfmax = float(np.max(np.abs(step * Kda)))
         a, F, psi = a_try, F_try, psi_try

@@ -47,7 +47,7 @@ from scipy.special import logsumexp, softmax
 
 from terragp._linalg import cho_solve, cholesky, solve_lower
 from terragp.errors import ConvergenceWarning
-from terragp.gp.inference import positive_W
+from terragp.gp.inference import halving_step, positive_W
 from terragp.gp.likelihoods import Likelihood
 from terragp.gp.solvers import conjugate_gradients
 
@@ -242,14 +242,8 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
             LA_pre = LA_pre if LA_new is None else LA_new
         da = a_new - a
         Kda = prior.matvec(da)
-        step = 1.0
-        for _ in range(30):  # step halving: Psi must not decrease
-            a_try = a + step * da
-            Ka_try = Ka + step * Kda
-            psi_try = psi_of(a_try, Ka_try)
-            if psi_try >= psi - 1e-12 * max(1.0, abs(psi)):
-                break
-            step *= 0.5
+        # step halving: Psi must not decrease
+        step, a_try, Ka_try, psi_try = halving_step(a, Ka, da, Kda, psi, psi_of)
         df = float(np.max(np.abs(step * Kda))) if n else 0.0
         gain = psi_try - psi
         a, Ka, psi = a_try, Ka_try, psi_try
@@ -423,14 +417,8 @@ def sparse_laplace_multiclass(prior: FITCPrior, Y: np.ndarray, M: np.ndarray, *,
         a_new = b - c_ + np.stack([post.E(c, t) for c in range(C)], axis=1)  # line 14
         da = a_new - a
         Kda = prior.matvec(da)
-        step = 1.0
-        for _ in range(30):
-            a_try = a + step * da
-            F_try = F + step * Kda
-            psi_try = _softmax_psi(Y, F_try, M, a_try)
-            if psi_try >= psi - 1e-12 * max(1.0, abs(psi)):
-                break
-            step *= 0.5
+        step, a_try, F_try, psi_try = halving_step(
+            a, F, da, Kda, psi, lambda a_, F_: _softmax_psi(Y, F_, M, a_))
         gain = psi_try - psi
         dfmax = float(np.max(np.abs(step * Kda)))
         a, F, psi = a_try, F_try, psi_try
