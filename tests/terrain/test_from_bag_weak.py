@@ -53,6 +53,28 @@ def recorded(tmp_path_factory):
     return {"dir": d, "sim": sim, "train": train, "warnings": [str(w.message) for w in caught]}
 
 
+def test_several_bags_without_joystick_use_the_same_weak_labels(recorded, tmp_path):
+    """Multi-bag training cuts each bag as the one-bag training does (weak labels included)."""
+    import shutil
+
+    from terragp.terrain.multi_bag import train_traversability_from_bags
+
+    second = tmp_path / "demo_copy"
+    shutil.copytree(recorded["dir"] / "demo", second)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        two = train_traversability_from_bags([recorded["dir"] / "demo", second],
+                                             tmp_path / "model.npz", config=AS_RECORDED,
+                                             params=PARAMS)
+    one = recorded["train"]
+    assert two["n_patches"] == 2 * one["n_patches"]
+    assert two["n_untraversable"] == 2 * one["n_untraversable"] > 0
+    meta = read_model_header(tmp_path / "model.npz")["meta"]
+    bags = meta["training"]["bags"]
+    assert [b["untraversable_labels"] for b in bags] == [f"weak: {WEAK_LABEL_SOURCE}"] * 2
+    assert bags[0]["frames"]["pose_source"].startswith("tf odom -> base_link")
+
+
 def test_simulated_bag_without_odometry_and_joystick(recorded):
     log = read_demonstration_log(recorded["dir"] / "demo", AS_RECORDED)
     assert log.meta["pose_source"] == "tf odom -> base_link (interpolated at the cloud stamps)"

@@ -81,7 +81,10 @@ __all__ = [
     "MODEL_KIND",
     "MapFigure",
     "TraversabilityModel",
+    "bag_patches",
+    "check_training_arguments",
     "load_traversability_model",
+    "log_frames",
     "map_traversability_from_bag",
     "train_traversability_from_bag",
 ]
@@ -155,6 +158,67 @@ def _with_weak_labels(log: DemonstrationLog, ps: PatchSet, cfg: Config) -> tuple
 
 # ------------------------------------------------------------------------------ train
 
+def check_training_arguments(method: str, config: Config | None, n_select: int,
+                             params: dict | None, selection: str) -> Config:
+    """The checks every bag training makes before it reads anything; returns the config."""
+    check_method(method)
+    cfg = as_config(config)
+    if n_select < 20:
+        raise InputError(f"n_select={n_select} is too small to score a grid point; use >= 20")
+    if params is None:
+        check_selection(method, selection)
+    return cfg
+
+
+def log_frames(log: DemonstrationLog) -> dict:
+    """What a model file records of a bag's frames and where its poses and extrinsic came
+    from (``feature_spec.frames``)."""
+    return {"poses": log.odometry.frame_id, "robot": log.odometry.child_frame_id,
+            "clouds": log.clouds[0].frame_id if log.clouds else None,
+            "pose_source": log.meta.get("pose_source"),
+            "camera_extrinsic_source": log.meta.get("camera_extrinsic_source"),
+            "camera_extrinsic_default": log.meta.get("camera_extrinsic_default")}
+
+
+def bag_patches(bag: str | Path, cfg: Config, show_progress: bool = True
+                ) -> tuple[DemonstrationLog, PatchSet, dict[str, Any], dict[str, float]]:
+    """Read a demonstration bag and build its labelled patches, as every bag training does.
+
+    Without a joystick (``topics.joy: null``) the untraversable examples are the weak labels
+    of :func:`_with_weak_labels`, with a warning.
+
+    Returns
+    -------
+    log : DemonstrationLog
+    ps : PatchSet
+    labels_info : dict
+        Where the untraversable labels came from (``untraversable_labels``, and the weak-label
+        counts when there was no joystick).
+    times : dict
+        ``read_s``, ``patches_s``.
+    """
+    from terragp.io import read_demonstration_log
+
+    times: dict[str, float] = {}
+    t0 = time.perf_counter()
+    log = read_demonstration_log(bag, cfg)
+    times["read_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ps = build_patch_set(log, cfg.grid, cfg.labelling, show_progress=show_progress)
+    labels_info: dict[str, Any] = {"untraversable_labels": "joystick presses"}
+    if not bool(log.meta.get("joystick", True)) and len(ps):
+        ps, labels_info = _with_weak_labels(log, ps, cfg)
+    if labels_info.get("weak_untraversable"):
+        warnings.warn(
+            f"{bag}: no joystick (topics.joy: null), so the model's "
+            f"{labels_info['weak_untraversable']} untraversable examples are weak labels "
+            f"({WEAK_LABEL_SOURCE}: patches away from the driven path with a GESTALT slope, "
+            f"roughness or step >= {WEAK_MARGIN} x the heuristic's thresholds), not an "
+            "operator's presses; the model file says so", UserWarning, stacklevel=3)
+    times["patches_s"] = time.perf_counter() - t0
+    return log, ps, labels_info, times
+
+
 def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
                                   config: Config | None = None, method: str = "gpc_height",
                                   random_state: int = 0, force: bool = False,
@@ -221,34 +285,11 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
     InputError
         No labelled patch, or one class only (no button press gave a complete patch).
     """
-    from terragp.io import read_demonstration_log
-
-    check_method(method)
-    cfg = as_config(config)
-    if n_select < 20:
-        raise InputError(f"n_select={n_select} is too small to score a grid point; use >= 20")
-    if params is None:
-        check_selection(method, selection)
+    cfg = check_training_arguments(method, config, n_select, params, selection)
     with output_lock(out_model):  # a second command writing this model fails at once
         out = check_output_file(out_model, force)
-        times: dict[str, float] = {}
-        t0 = time.perf_counter()
-        log = read_demonstration_log(bag, cfg)
-        times["read_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        ps = build_patch_set(log, cfg.grid, cfg.labelling, show_progress=show_progress)
+        log, ps, labels_info, times = bag_patches(bag, cfg, show_progress)
         joystick = bool(log.meta.get("joystick", True))
-        labels_info: dict[str, Any] = {"untraversable_labels": "joystick presses"}
-        if not joystick and len(ps):
-            ps, labels_info = _with_weak_labels(log, ps, cfg)
-        if labels_info.get("weak_untraversable"):
-            warnings.warn(
-                f"{bag}: no joystick (topics.joy: null), so the model's "
-                f"{labels_info['weak_untraversable']} untraversable examples are weak labels "
-                f"({WEAK_LABEL_SOURCE}: patches away from the driven path with a GESTALT slope, "
-                f"roughness or step >= {WEAK_MARGIN} x the heuristic's thresholds), not an "
-                "operator's presses; the model file says so", UserWarning, stacklevel=2)
-        times["patches_s"] = time.perf_counter() - t0
         y = ps.y
         n_pos = int(y.sum())
         if len(ps) == 0:
@@ -284,15 +325,10 @@ def train_traversability_from_bag(bag: str | Path, out_model: str | Path, *,
                     "presses": int(np.asarray(log.button_stamps_ns).size),
                     "presses_without_patches": ps.meta.get("presses_without_patches", []),
                     "skipped_presses": ps.meta.get("skipped_presses", []), **labels_info}
-        frames = {"poses": log.odometry.frame_id, "robot": log.odometry.child_frame_id,
-                  "clouds": log.clouds[0].frame_id if log.clouds else None,
-                  "pose_source": log.meta.get("pose_source"),
-                  "camera_extrinsic_source": log.meta.get("camera_extrinsic_source"),
-                  "camera_extrinsic_default": log.meta.get("camera_extrinsic_default")}
         _, sha = save_traversability_model(
             out, fit.classifier, X[idx], y[idx], patch_config=cfg.grid,
             label_config=cfg.labelling,
-            selection=fit.selection, training=training, frames=frames,
+            selection=fit.selection, training=training, frames=log_frames(log),
             feature_spec_extra={"topics": asdict(cfg.topics), "joy_button": cfg.joy.button},
             force=force)
         return {"model": str(out), "method": method, "params": fit.params,

@@ -25,12 +25,12 @@ import numpy as np
 
 from terragp._outdir import check_output_file, output_lock
 from terragp._scheduler import task_runner
-from terragp.config import Config, as_config
+from terragp.config import Config
 from terragp.errors import InputError
-from terragp.terrain.classifiers import REPRESENTATION, check_method
+from terragp.terrain.classifiers import REPRESENTATION
+from terragp.terrain.from_bag import bag_patches, check_training_arguments, log_frames
 from terragp.terrain.model import save_traversability_model
-from terragp.terrain.patches import PatchSet, build_patch_set
-from terragp.terrain.selection import check_selection
+from terragp.terrain.patches import PatchSet
 from terragp.terrain.training import fit_traversability
 
 __all__ = ["bag_patch_set", "concatenate_patch_sets", "train_traversability_from_bags"]
@@ -51,21 +51,12 @@ def bag_patch_set(bag: str, *, config: Config) -> tuple[PatchSet, dict]:
     -------
     PatchSet, dict
     """
-    from terragp.io import read_demonstration_log
-
-    t0 = time.perf_counter()
-    log = read_demonstration_log(bag, config)
-    read_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    ps = build_patch_set(log, config.grid, config.labelling)
+    log, ps, labels_info, times = bag_patches(bag, config, show_progress=False)
     info = {"bag": str(bag), "bag_flavour": log.meta.get("flavour"), "n_patches": len(ps),
             "n_untraversable": int(ps.untraversable.sum()), "counts": ps.counts,
             "presses": int(np.asarray(log.button_stamps_ns).size),
             "presses_without_patches": ps.meta.get("presses_without_patches", []),
-            "frames": {"poses": log.odometry.frame_id, "robot": log.odometry.child_frame_id,
-                       "clouds": log.clouds[0].frame_id if log.clouds else None,
-                       "camera_extrinsic_source": log.meta.get("camera_extrinsic_source")},
-            "read_s": read_s, "patches_s": time.perf_counter() - t0}
+            "frames": log_frames(log), **labels_info, **times}
     return ps, info
 
 
@@ -133,12 +124,7 @@ def train_traversability_from_bags(bags: list[str | Path], out_model: str | Path
     OutputExistsError
         ``out_model`` exists and ``force`` is false (checked before any bag is read).
     """
-    check_method(method)
-    cfg = as_config(config)
-    if n_select < 20:
-        raise InputError(f"n_select={n_select} is too small to score a grid point; use >= 20")
-    if params is None:
-        check_selection(method, selection)
+    cfg = check_training_arguments(method, config, n_select, params, selection)
     names = [str(b) for b in bags]
     if not names:
         raise InputError("no bag to train on")
