@@ -45,6 +45,16 @@ from terragp.gp.means import Mean
 __all__ = ["GPRegressor", "RegressionOutput"]
 
 
+def standardise_target(y: np.ndarray, normalize: bool) -> tuple[np.ndarray, float, float]:
+    """``(y - shift) / scale`` with the mean and sd of ``y`` when ``normalize`` (an sd of 0 counts
+    as 1), else ``y`` as it is: the exact and the sparse fits standardise each output so."""
+    shift, scale = 0.0, 1.0
+    if normalize:
+        shift = float(np.mean(y))
+        scale = float(np.std(y)) or 1.0
+    return (y - shift) / scale, shift, scale
+
+
 @dataclass
 class RegressionOutput:
     """One fitted output of a :class:`GPRegressor`: its hyperparameters and posterior."""
@@ -165,11 +175,7 @@ class GPRegressor(RegressorMixin, BaseEstimator):
         outputs = []
         for j in range(Y.shape[1]):
             yj = Y[:, j]
-            shift, scale = 0.0, 1.0
-            if self.normalize_y:
-                shift = float(np.mean(yj))
-                scale = float(np.std(yj)) or 1.0
-            yn = (yj - shift) / scale
+            yn, shift, scale = standardise_target(yj, self.normalize_y)
             kernel, mean = clone(kernel0), clone(mean0)
             theta0, bounds = self._theta0_bounds(kernel, mean)
             if self.optimizer is not None and theta0.size > 0:

@@ -360,18 +360,14 @@ def fit_outputs(est: GPRegressor, X: np.ndarray, Y: np.ndarray, kernel0: Kernel,
     from sklearn.base import clone
 
     from terragp.gp._optimize import maximise_lml
-    from terragp.gp.regression import RegressionOutput
+    from terragp.gp.regression import RegressionOutput, standardise_target
 
     check_n_inducing(est.n_inducing, est.inducing)
     Z = inducing_inputs(est, X, kernel0, rng)
     outputs = []
     for j in range(Y.shape[1]):
         yj = Y[:, j]
-        shift, scale = 0.0, 1.0
-        if est.normalize_y:
-            shift = float(np.mean(yj))
-            scale = float(np.std(yj)) or 1.0
-        yn = (yj - shift) / scale
+        yn, shift, scale = standardise_target(yj, est.normalize_y)
         kernel, mean = clone(kernel0), clone(mean0)
         theta0, bounds = est._theta0_bounds(kernel, mean)
         if est.optimizer is not None and theta0.size > 0:
