@@ -35,6 +35,7 @@ from sklearn.metrics import average_precision_score, roc_auc_score
 
 from terragp.errors import InputError
 from terragp.logs import DemonstrationLog
+from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON
 from terragp.terrain.gravity import aligned_transforms, interpolate_poses
 
 __all__ = [
@@ -356,8 +357,6 @@ def recommend_method(per_method: dict, epsilon: dict[str, float] | None = None
         ``method -> {"validation_log_loss", "validation_label_log_loss", "validation_roc_auc",
         "candidate"}`` (pooled test folds; ``validation_label_log_loss`` is the criterion).
     """
-    from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON
-
     if not per_method:
         raise InputError("no method to recommend from")
     eps = {m: float((epsilon or {}).get(m, DEFAULT_ROBUST_EPSILON))

@@ -42,7 +42,7 @@ from terragp.gp._validation import (
 from terragp.gp.kernels import Kernel
 from terragp.gp.means import Mean
 
-__all__ = ["GPRegressor", "RegressionOutput"]
+__all__ = ["GPRegressor", "RegressionOutput", "standardise_target"]
 
 
 def standardise_target(y: np.ndarray, normalize: bool) -> tuple[np.ndarray, float, float]:
