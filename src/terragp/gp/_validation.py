@@ -336,7 +336,7 @@ _CLASSIFIER_PARAMS = {
     "newton_tol": lambda v, w: _number(v, w, positive=True, hi=1.0),
     "solver": lambda v, w: _choice(v, w, ("auto", "cholesky", "cg")),
     "proba_method": lambda v, w: _choice(v, w, ("auto", "quadrature", "probit_approx", "mc",
-                                                "qmc")),
+                                                "qmc", "gauss_hermite")),
     "n_samples": lambda v, w: _integer(v, w, 1, 10**6),
     "warm_start": lambda v, w: _choice(v, w, (True, False)),
     # sparse classifier (issue 12)

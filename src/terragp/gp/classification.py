@@ -69,9 +69,11 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
     solver : "auto", "cholesky" or "cg"
         Binary Newton systems: a Cholesky per step or conjugate gradients (see
         :mod:`terragp.gp.inference`). The mode is factorised once either way.
-    proba_method : "auto", "quadrature", "probit_approx", "mc" or "qmc"
+    proba_method : "auto", "quadrature", "probit_approx", "mc", "qmc" or "gauss_hermite"
         Class probabilities: binary default ``"quadrature"`` (the exact 1-D integral, seed 000);
-        multi-class default ``"mc"`` (seeded Monte Carlo, seed 001), or ``"qmc"``.
+        multi-class default ``"mc"`` (seeded Monte Carlo, seed 001), or ``"qmc"``, or
+        ``"gauss_hermite"`` (deterministic, 20 nodes per dimension of the ``C - 1`` dimensions
+        the softmax sees, :mod:`terragp.gp.softmax_quadrature`; issue 12).
     n_samples : int
         Monte Carlo draws per test point (multi-class ``"mc"``).
     warm_start : bool
@@ -160,7 +162,8 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         if len(self.classes_) < 2:
             raise InputError(f"GPClassifier needs samples of at least two classes; y holds only "
                              f"{self.classes_.tolist()}")
-        if self.proba_method not in ("auto", "quadrature", "probit_approx", "mc", "qmc"):
+        if self.proba_method not in ("auto", "quadrature", "probit_approx", "mc", "qmc",
+                                     "gauss_hermite"):
             raise ValueError(f"unknown proba_method {self.proba_method!r}")
         self.likelihood_: Likelihood | None = None
         if self._multiclass:
@@ -321,9 +324,13 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
         method = self.proba_method
         if self._multiclass:
             method = "mc" if method == "auto" else method
+            if method == "gauss_hermite":
+                from terragp.gp.softmax_quadrature import softmax_expectation
+
+                return softmax_expectation(mean, var)
             if method not in ("mc", "qmc"):
-                raise ValueError(f"proba_method {method!r} is for binary problems; use 'mc' or "
-                                 "'qmc' with three or more classes")
+                raise ValueError(f"proba_method {method!r} is for binary problems; use 'mc', "
+                                 "'qmc' or 'gauss_hermite' with three or more classes")
             # a fresh generator on every call: the same X gives the same probabilities
             return inf.multiclass_proba(mean, var, method=method, n_samples=self.n_samples,
                                         random_state=self.proba_seed_)

@@ -263,7 +263,9 @@ def _header_check(sc: KindSchema) -> Callable[[dict[str, Any]], None]:
         for key in _CLASSIFIER_SETTINGS:
             sc.integer(cm, key, w, 0, 10**6)
         sc.number(cm, "p_stay", w, 0.0, 1.0)
-        sc.choice(cm, "proba_method", w, ("auto", "mc", "qmc"))
+        sc.choice(cm, "proba_method", w, ("auto", "mc", "qmc", "gauss_hermite"))
+        if cm.get("cov_inducing") is not None:  # the fast predictor (issue 12)
+            sc.integer(cm, "cov_inducing", w, 1, 10**6)
         if "observation" in cm:  # written since issue 9 (calibrated filter); older files lack it
             sc.choice(cm, "observation", w, ("scaled", "confusion"))
             sc.number(cm, "temperature", w, 0.0, 1e6, open_lo=True)

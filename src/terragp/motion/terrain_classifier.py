@@ -351,13 +351,22 @@ class GPTerrainClassifier(TerrainClassifier):
 
     Hyperparameters maximise the approximate log marginal likelihood on a subsample of
     ``n_hyper`` windows; the held-out and final fits reuse them with the optimiser off.
+
+    ``cov_inducing=m`` (issue 12, the fast streaming path) keeps the exact posterior and the
+    exact latent mean but projects the test cross-covariances of the predictive covariance on
+    ``m`` pivoted-Cholesky inducing inputs (:mod:`terragp.motion.classifier_fast`, precomputed
+    once per fitted model) and integrates the softmax by Gauss-Hermite
+    (:mod:`terragp.gp.softmax_quadrature`): about 20x cheaper per window at N = 1036, m = 400,
+    the same decisions. ``None`` (default) is the exact predictor with ``proba_method``.
+    With two terrains (a binary GPC) it has no effect.
     """
 
     def __init__(self, n_max: int = 1500, n_hyper: int = 200, maxiter: int = 25,
                  cv_folds: int = 3, p_stay: float | None = None, proba_method: str = "auto",
                  pseudo_count: float = 1.0, safeguard: bool = True,
                  max_recall_drop: float = 0.1, observation: str = "scaled",
-                 class_bias: bool = False, random_state: RNGLike = 0) -> None:
+                 class_bias: bool = False, random_state: RNGLike = 0,
+                 cov_inducing: int | None = None) -> None:
         super().__init__(n_max=n_max, cv_folds=cv_folds, p_stay=p_stay,
                          pseudo_count=pseudo_count, safeguard=safeguard,
                          max_recall_drop=max_recall_drop, observation=observation,
@@ -365,6 +374,9 @@ class GPTerrainClassifier(TerrainClassifier):
         self.maxiter = int(maxiter)
         self.n_hyper = int(n_hyper)
         self.proba_method = proba_method
+        if cov_inducing is not None and int(cov_inducing) < 1:
+            raise InputError(f"cov_inducing must be None or at least 1, got {cov_inducing}")
+        self.cov_inducing = None if cov_inducing is None else int(cov_inducing)
 
     def to_state(self) -> tuple[dict[str, np.ndarray], dict]:
         """The fitted classifier as plain arrays and JSON-able metadata (no pickle).
@@ -382,7 +394,8 @@ class GPTerrainClassifier(TerrainClassifier):
         meta : dict
             ``estimator`` (``"GPTerrainClassifier"``), ``gp`` (the GPC metadata), the
             constructor settings (``n_max``, ``n_hyper``, ``maxiter``, ``cv_folds``,
-            ``proba_method``, ``pseudo_count``, ``safeguard``, ``max_recall_drop``),
+            ``proba_method``, ``pseudo_count``, ``safeguard``, ``max_recall_drop``,
+            ``cov_inducing``),
             ``p_stay`` (the stay probability in use, learned or given), ``p_stay_given``
             (whether it was given), ``temperature`` (the calibration), ``filter_enabled``
             (the safeguard's choice), ``observation``, ``class_bias``, ``smoothing`` (the
@@ -419,6 +432,7 @@ class GPTerrainClassifier(TerrainClassifier):
                 "filter_enabled": bool(self.filter_enabled_),
                 "observation": self.observation, "class_bias": self.class_bias,
                 "smoothing": float(self.smoothing_),
+                "cov_inducing": self.cov_inducing,
                 "kernel": str(self.kernel_fitted_),
                 "features": "log(|rfft(a_z)|[:64] + 1e-3), standardised by mu and sd"}
         return arrays, meta
@@ -447,7 +461,8 @@ class GPTerrainClassifier(TerrainClassifier):
                       safeguard=bool(meta.get("safeguard", True)),
                       max_recall_drop=float(meta.get("max_recall_drop", 0.1)),
                       observation=meta.get("observation", "confusion"),
-                      class_bias=bool(meta.get("class_bias", False)))
+                      class_bias=bool(meta.get("class_bias", False)),
+                      cov_inducing=meta.get("cov_inducing"))
             clf.p_stay_ = p_stay
             clf.temperature_ = float(meta.get("temperature", 1.0))
             clf.filter_enabled_ = bool(meta.get("filter_enabled", True))
@@ -495,11 +510,27 @@ class GPTerrainClassifier(TerrainClassifier):
         return clf.fit(X, y)
 
     def _proba(self, model, X):
-        P = np.asarray(model.predict_proba(X))
+        fast = self._projected(model)
+        P = np.asarray(model.predict_proba(X) if fast is None else fast.proba(X))
         # the core orders columns by model.classes_ (class indices here); map to all classes
         out = np.zeros((X.shape[0], self.classes_.size))
         out[:, np.asarray(model.classes_, dtype=int)] = P
         return out
+
+
+    def _projected(self, model):
+        """The fast predictor of ``model`` (``cov_inducing``), compiled once per model."""
+        from terragp.gp.inference import MulticlassPosterior
+        from terragp.motion.classifier_fast import compile_latent
+
+        if (getattr(self, "cov_inducing", None) is None
+                or not isinstance(getattr(model, "posterior_", None), MulticlassPosterior)):
+            return None
+        cache = self.__dict__.get("_projected_cache")
+        if cache is None or cache[0] is not model or cache[1] != self.cov_inducing:
+            cache = (model, self.cov_inducing, compile_latent(model, self.cov_inducing))
+            self._projected_cache = cache
+        return cache[2]
 
 
 class KNNTerrainClassifier(TerrainClassifier):

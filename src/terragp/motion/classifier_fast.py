@@ -1,0 +1,161 @@
+"""A fast latent predictor for the exact multi-class Laplace terrain classifier (issue 12).
+
+The exact predictive covariance (RW Alg. 3.4 lines 5-9) costs ``4.5 N^2`` per window (``E_c
+k*`` for each class and triangular solves with ``M``: 2.8 ms at N = 1036 on this machine),
+the bottleneck of the streaming pipeline. Here the posterior stays the exact one, and so does
+the latent mean ``mu* = m* + k*^T a`` (line 4, ``O(N)``), which decides the class. Only the
+test cross-covariances in the covariance are projected (Nystroem) on ``m`` inducing inputs
+``Z`` chosen among the training inputs by the pivoted Cholesky of ``K``
+(:func:`terragp.gp.inducing.pivoted_cholesky_inducing`): ``k* ~ K_NZ K_ZZ^-1 k_Z*``. With
+``Q_cc' = delta_cc' E_c - E_c M^-1 E_c'`` (the blocks of ``(K + W^-1)^-1``, RW eq. 3.41) the
+covariance of RW eq. 3.43 becomes
+
+    Sigma*_cc' = delta_cc' k(x*, x*) - k_Z*^T G_cc' k_Z*,
+    G_cc' = K_ZZ^-1 K_ZN Q_cc' K_NZ K_ZZ^-1                           (m x m, precomputed)
+
+so a window costs one kernel row against the training inputs (the mean needs it anyway) and
+``C^2 m^2`` for the covariance. ``m = N`` gives the exact covariance. The approximation drops
+the part of ``k*`` outside the span of ``K_NZ``, which can only shrink ``k*^T Q k*``: the
+covariance is never below the exact one where the dropped part is orthogonal under ``Q``, and
+in practice it is slightly wider (less confident probabilities, the same decisions).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from terragp._linalg import cholesky, solve_lower, solve_upper
+
+__all__ = ["ProjectedLatent", "compile_latent"]
+
+
+@dataclass
+class ProjectedLatent:
+    """The precomputed arrays of :func:`compile_latent` (module docstring), in the ``C - 1``
+    dimensions the softmax sees (``B``: :func:`terragp.gp.softmax_quadrature.
+    gauss_hermite_nodes`): ``g* = B^T mu*`` and ``S* = B^T Sigma* B``.
+
+    Attributes
+    ----------
+    X_train : ndarray (N, D)
+    a : ndarray (N, C)
+        ``y - pi`` at the mode: the mean weights (RW Alg. 3.4 line 4).
+    idx : ndarray (m,)
+        Rows of the inducing inputs among the training inputs.
+    G : ndarray (P * m, m)
+        ``sum_cc' B_ci B_c'j G_cc'`` for the ``P = k (k + 1) / 2`` pairs ``i <= j`` of the
+        ``k = C - 1`` projected dimensions, stacked.
+    B : ndarray (C, C - 1)
+    kernel, mean : the GP's fitted kernel and mean function
+    se : tuple or None
+        ``(X_train / l, log c - |X_train / l|^2 / 2, l)`` when the kernel is ``c * SE`` with
+        one length scale (its row is then one product and one exp), else None.
+    """
+
+    X_train: np.ndarray
+    a: np.ndarray
+    idx: np.ndarray
+    G: np.ndarray
+    B: np.ndarray
+    kernel: Any
+    mean: Any
+    se: tuple[np.ndarray, np.ndarray, float] | None = None
+
+    def _kernel_rows(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.se is not None:
+            Xt, z2, ls = self.se
+            u = X / ls
+            D = Xt @ u.T
+            D += z2[:, None]
+            D -= 0.5 * np.einsum("ij,ij->i", u, u)[None, :]
+            np.exp(D, out=D)
+            return D, np.full(X.shape[0], float(np.exp(z2[0] + 0.5 * Xt[0] @ Xt[0])))
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self.kernel(self.X_train, X), self.kernel.diag(X)
+
+    def predict_projected(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``g*`` (M, C-1) and ``S*`` (M, C-1, C-1) at the (standardised) inputs ``X``."""
+        k = self.B.shape[1]
+        m = self.idx.size
+        Ks, kss = self._kernel_rows(X)  # (N, M), (M,)
+        with np.errstate(over="ignore", invalid="ignore"):
+            ms = self.mean(X)
+        g = (ms[:, None] + Ks.T @ self.a) @ self.B  # line 4, projected (B^T 1 = 0: m* drops)
+        Kz = Ks[self.idx]  # (m, M)
+        q = np.einsum("pim,im->mp", (self.G @ Kz).reshape(-1, m, Kz.shape[1]), Kz)
+        S = np.empty((X.shape[0], k, k))
+        p = 0
+        for i in range(k):
+            for j in range(i, k):
+                S[:, i, j] = S[:, j, i] = -q[:, p]
+                p += 1
+        S[:, np.arange(k), np.arange(k)] += kss[:, None]  # B^T (k** I) B = k** I
+        return g, S
+
+    def proba(self, X: np.ndarray, n_quadrature: int = 20) -> np.ndarray:
+        """Class probabilities (M, C): :func:`terragp.gp.softmax_quadrature.
+        softmax_expectation_projected` of :meth:`predict_projected`."""
+        from terragp.gp.softmax_quadrature import softmax_expectation_projected
+
+        g, S = self.predict_projected(X)
+        return softmax_expectation_projected(g, S, n_quadrature)
+
+
+def _se_parts(kernel: Any, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:
+    from terragp.gp.kernels import ConstantKernel, Product, SquaredExponential
+
+    if not (isinstance(kernel, Product) and isinstance(kernel.k1, ConstantKernel)
+            and isinstance(kernel.k2, SquaredExponential) and not kernel.k2.anisotropic):
+        return None
+    ls = float(np.asarray(kernel.k2.length_scale, dtype=float).ravel()[0])
+    Xt = np.ascontiguousarray(X / ls)
+    z2 = np.log(float(kernel.k1.constant_value)) - 0.5 * np.einsum("ij,ij->i", Xt, Xt)
+    return Xt, z2, ls
+
+
+def compile_latent(gp: Any, n_inducing: int) -> ProjectedLatent:
+    """Precompute the projected predictor of an exact multi-class :class:`~terragp.gp.
+    GPClassifier` with ``n_inducing`` inducing inputs (at most N; ``O(C N^2 m)`` once).
+
+    Raises
+    ------
+    ValueError
+        ``gp`` is not a fitted exact multi-class classifier.
+    """
+    from terragp.gp.inducing import pivoted_cholesky_inducing
+    from terragp.gp.inference import MulticlassPosterior
+    from terragp.gp.softmax_quadrature import gauss_hermite_nodes
+
+    post = getattr(gp, "posterior_", None)
+    if not isinstance(post, MulticlassPosterior):
+        raise ValueError("the projected latent predictor needs a fitted exact multi-class "
+                         "GPClassifier")
+    X = gp.X_train_
+    N, C = post.a.shape
+    m = max(1, min(int(n_inducing), N))
+    idx = np.sort(pivoted_cholesky_inducing(X, m, gp.kernel_))
+    with np.errstate(over="ignore", invalid="ignore"):
+        Knz = gp.kernel_(X, X[idx])  # (N, m)
+    Kzz = Knz[idx]
+    Lz, _ = cholesky(0.5 * (Kzz + Kzz.T), what="K_ZZ of the projected terrain classifier")
+    P = solve_upper(Lz, solve_lower(Lz, Knz.T)).T  # K_NZ K_ZZ^-1, (N, m)
+    EP = [post.E[c] @ P for c in range(C)]  # E_c K_NZ K_ZZ^-1
+    H = [solve_lower(post.M_chol, EP[c]) for c in range(C)]  # M^-1/2 E_c P
+    G = np.empty((C, C, m, m))
+    for c in range(C):
+        for c2 in range(c, C):
+            g = -(H[c].T @ H[c2])
+            if c2 == c:
+                g += P.T @ EP[c]
+            G[c, c2] = g
+            G[c2, c] = g.T
+    B, _, _ = gauss_hermite_nodes(C, 1)
+    k = C - 1
+    Gp = [np.einsum("a,b,abxy->xy", B[:, i], B[:, j], G) for i in range(k) for j in range(i, k)]
+    Gp = [0.5 * (x + x.T) for x in Gp]
+    return ProjectedLatent(X, np.asarray(post.a, dtype=float), idx,
+                           np.ascontiguousarray(np.vstack(Gp)), np.asarray(B), gp.kernel_,
+                           gp.mean_, _se_parts(gp.kernel_, X))
