@@ -425,8 +425,8 @@ class DynamicPredictor:
             k = seg.size
             if k >= self.window:
                 self._buf[:] = seg[-self.window :]
-            else:
-                self._buf = np.roll(self._buf, -k)
+            else:  # shift the buffer left by k (what np.roll did, without its copies)
+                self._buf[:-k] = self._buf[k:]
                 self._buf[-k:] = seg
             self._n = min(self.window, self._n + k)
             self._new += k
