@@ -15,7 +15,9 @@ probabilities do too, exactly.
 Accuracy (measured on 1096 held-out terrain windows of the simulator, latent standard
 deviations up to 4.7, against a 2^18-point scrambled-Sobol reference; docs/performance.md):
 max |dp| 1.9e-3 with n = 16, 7.8e-4 with n = 20, against 2.4e-2 to 2.9e-2 for the 2000-draw
-Monte Carlo itself.
+Monte Carlo itself. The rule loses accuracy as the latent widens (the softmax becomes a step
+on the node spacing): with projected standard deviations up to about 8, 0.015 with n = 20;
+raise ``n_quadrature`` (or use quasi-Monte Carlo) for such latents.
 """
 
 from __future__ import annotations
