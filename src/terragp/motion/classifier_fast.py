@@ -14,10 +14,11 @@ covariance of RW eq. 3.43 becomes
     G_cc' = K_ZZ^-1 K_ZN Q_cc' K_NZ K_ZZ^-1                           (m x m, precomputed)
 
 so a window costs one kernel row against the training inputs (the mean needs it anyway) and
-``C^2 m^2`` for the covariance. ``m = N`` gives the exact covariance. The approximation drops
-the part of ``k*`` outside the span of ``K_NZ``, which can only shrink ``k*^T Q k*``: the
-covariance is never below the exact one where the dropped part is orthogonal under ``Q``, and
-in practice it is slightly wider (less confident probabilities, the same decisions).
+``C^2 m^2`` for the covariance (only its ``C - 1`` dimensions the softmax sees are formed).
+``m = N`` gives the exact covariance. The projection drops the part of ``k*`` outside the span
+of ``K_NZ``; on held-out terrain windows that made the probabilities slightly less confident
+(max |dp| 0.030 at m = 400, N = 1036) and left every decision the exact one's
+(docs/performance.md).
 """
 
 from __future__ import annotations

@@ -356,9 +356,10 @@ class GPTerrainClassifier(TerrainClassifier):
     exact latent mean but projects the test cross-covariances of the predictive covariance on
     ``m`` pivoted-Cholesky inducing inputs (:mod:`terragp.motion.classifier_fast`, precomputed
     once per fitted model) and integrates the softmax by Gauss-Hermite
-    (:mod:`terragp.gp.softmax_quadrature`): about 20x cheaper per window at N = 1036, m = 400,
-    the same decisions. ``None`` (default) is the exact predictor with ``proba_method``.
-    With two terrains (a binary GPC) it has no effect.
+    (:mod:`terragp.gp.softmax_quadrature`): at N = 1036, m = 400 the latent prediction of a
+    window is about 20x cheaper and a whole classification in the pipeline 6-9x, with the
+    same decisions on held-out windows (docs/performance.md). ``None`` (default) is the exact
+    predictor with ``proba_method``. With two terrains (a binary GPC) it has no effect.
     """
 
     def __init__(self, n_max: int = 1500, n_hyper: int = 200, maxiter: int = 25,
