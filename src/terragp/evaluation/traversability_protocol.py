@@ -10,9 +10,11 @@ and the result flagged when the bound is active). The selection functions are th
 10 test folds; curves pool the 10 test folds (every patch is tested once).
 
 Compute budget (2 cores): a GPC fit costs O(n^3), so each grid point is scored by a fit on a
-stratified subsample of ``n_select`` training patches, and every final model (all five methods,
-the same data) is trained on a stratified subsample of at most ``max_train`` patches of the 8
-training folds. Both sizes are in the report.
+stratified subsample of ``n_select`` training patches. Every final model (every method, the same
+data) is trained on all patches of the 8 training folds (or a stratified subsample of at most
+``max_train``); a GPC on more than ``n_inducing`` of them is the sparse FITC-Laplace GPC of the
+same prior with that many inducing inputs (:func:`terragp.terrain.classifiers.with_inducing`).
+The sizes are in the report.
 
 * :class:`ExperimentConfig`, :func:`cross_validate`: the protocol;
 * :func:`summarize_folds`, :func:`summarize_lml`, :func:`median_hyperparameters`,
@@ -39,6 +41,7 @@ from terragp.terrain.classifiers import (
     REPRESENTATION,
     TraversabilityClassifier,
     check_method,
+    with_inducing,
 )
 from terragp.terrain.patches import PatchSet
 from terragp.terrain.selection import (
@@ -76,7 +79,10 @@ class ExperimentConfig(SelectionConfig):
     n_folds : int
     methods : tuple of str
     max_train : int or None
-        Stratified subsample of the training folds for every final fit (None: all).
+        Stratified subsample of the training folds for every final fit (None: all of them).
+    n_inducing : int or None
+        A fold's final GPC trained on more patches than this is the sparse FITC-Laplace GPC of
+        the same prior with this many inducing inputs (None: always exact).
     n_select : int
         Stratified subsample of the training folds that scores each grid point.
     lml_folds : int
@@ -99,7 +105,8 @@ class ExperimentConfig(SelectionConfig):
 
     n_folds: int = 10
     methods: tuple[str, ...] = METHODS
-    max_train: int | None = 3000
+    max_train: int | None = None
+    n_inducing: int | None = 1000
     n_select: int = 400
     lml_folds: int = 10
     map_resolution_m: float = 0.5
@@ -232,7 +239,9 @@ def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progres
             chosen[(i, m)] = (params, val_auc, float(sum(t for _, t in mine)))
     # 2. every fold's final models and, on the first lml_folds folds, the LML selections
     keys = [(i, m) for i in range(K) for m in cfg.methods]
-    fits = run.map(_fit_and_test, [(m, chosen[(i, m)][0], plan[i].fit_idx, plan[i].test, seed)
+    fits = run.map(_fit_and_test, [(m, with_inducing(m, chosen[(i, m)][0], plan[i].fit_idx.size,
+                                                     cfg.n_inducing),
+                                    plan[i].fit_idx, plan[i].test, seed)
                                    for i, m in keys], shared={"y": y, **feats},
                    desc="cross-validation (folds x methods)" if show_progress else None,
                    unit="fit")
@@ -294,7 +303,8 @@ def _lml_task(m: str, fold: _Fold, cfg: ExperimentConfig, seed: int, guard: bool
     """Task: the LML selection on one fold, scored as the grid's choice is."""
     X = _features(m, feats)
     sel = select_lml(m, X, y, fold.sel_idx, cfg, seed, guard=guard)
-    fixed = {k: sel[k] for k in ("theta1", "theta2", "theta3", "theta4")}
+    fixed = with_inducing(m, {k: sel[k] for k in ("theta1", "theta2", "theta3", "theta4")},
+                          fold.fit_idx.size, cfg.n_inducing)
     c2 = TraversabilityClassifier(m, fixed, random_state=seed).fit(X[fold.fit_idx],
                                                                   y[fold.fit_idx])
     sel.update({"val_auc": roc_auc_or_nan(y[fold.val], c2.predict_proba(X[fold.val])),

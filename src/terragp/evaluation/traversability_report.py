@@ -122,9 +122,14 @@ def write_report(path: str | Path, metrics: dict, figs: dict) -> Path:
                  f"{r['predict_s']:.3f} | grid |")
     L.append("")
     n_tr = metrics[methods[0]]["n_train"]
-    L.append(f"Every method trains on the same stratified subsample of {n_tr} patches of the 8 "
-             f"training folds (max_train = {cfg['max_train']}) and is tested on the whole test "
-             f"fold (about {metrics[methods[0]]['n_test']} patches). Grid points are scored by a "
+    sub = ("all" if cfg.get("max_train") is None
+           else f"a stratified subsample (max_train = {cfg['max_train']}) of")
+    n_ind = cfg.get("n_inducing")
+    sparse = (f" A GPC on more than {n_ind} patches is the sparse FITC-Laplace GPC of the same "
+              f"prior with {n_ind} inducing inputs." if n_ind and n_tr > n_ind else "")
+    L.append(f"Every method trains on the same {n_tr} patches, {sub} the 8 training folds, and "
+             f"is tested on the whole test fold (about {metrics[methods[0]]['n_test']} "
+             f"patches).{sparse} Grid points are scored by a "
              f"fit on {cfg['n_select']} training patches against the whole validation fold. "
              "Timings are wall-clock seconds on the machine that ran this (shared, 2 cores).")
     if any("roc_auc_vs_ground_truth" in metrics[m] for m in methods):

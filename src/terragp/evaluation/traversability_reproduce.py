@@ -57,7 +57,7 @@ from terragp.evaluation.traversability_protocol import (
 from terragp.evaluation.traversability_report import write_report
 from terragp.logs import DemonstrationLog
 from terragp.sim import Arena, arena_from_log, simulate_demonstration
-from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON, REPRESENTATION
+from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON, REPRESENTATION, with_inducing
 from terragp.terrain.logfile import load_demonstration
 from terragp.terrain.maps import (
     MAP_CHUNK_CELLS,
@@ -328,8 +328,7 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
     for m in methods:
         params = median_hyperparameters(agg[m]["params_per_fold"])
         n_fit = len(ps) if config.map_max_train is None else min(len(ps), config.map_max_train)
-        if m.startswith("gpc") and config.map_n_inducing and n_fit > config.map_n_inducing:
-            params = dict(params, n_inducing=int(config.map_n_inducing))
+        params = with_inducing(m, params, n_fit, config.map_n_inducing)
         rep = REPRESENTATION[m]
         t0 = time.perf_counter()
         fit = fit_traversability(ps.features(rep), ps.y, m, params=params,

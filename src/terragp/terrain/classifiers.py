@@ -54,6 +54,7 @@ __all__ = [
     "check_method",
     "fit_log_mean",
     "make_estimator",
+    "with_inducing",
 ]
 
 METHODS = ("gpc_height", "gpc_gestalt", "svm_height", "svm_gestalt", "heuristic_gestalt",
@@ -182,6 +183,20 @@ def make_estimator(method: str, params: dict, random_state: int = 0,
         return CalibratedClassifierCV(svc, method="sigmoid", cv=5, ensemble=False)
     return HeuristicGestalt(params["slope_max_deg"], params["roughness_max_m"],
                             params["step_max_m"])
+
+
+def with_inducing(method: str, params: dict, n_fit: int, n_inducing: int | None) -> dict:
+    """``params`` of ``method``, made sparse when a GPC trains on more than ``n_inducing`` patches.
+
+    The exact GPC is O(n^3); above ``n_inducing`` training patches the fit becomes the sparse
+    FITC-Laplace GPC of the same prior with ``n_inducing`` inducing inputs
+    (``params["n_inducing"]``, :func:`make_estimator`). Other methods, smaller sets and
+    ``n_inducing=None`` leave ``params`` as they are. Every final fit of the protocol and of the
+    maps goes through this one rule.
+    """
+    if method.startswith("gpc") and n_inducing and n_fit > n_inducing:
+        return dict(params, n_inducing=int(n_inducing))
+    return params
 
 
 def fit_log_mean(Z: np.ndarray, y: np.ndarray) -> tuple[float, float]:
