@@ -30,6 +30,10 @@ __all__ = [
     "cholesky_append",
     "assemble_lower",
     "mirror_lower",
+    "sym_matvec",
+    "scale_outer",
+    "sym_lower_inner",
+    "sym_lower_rowsums",
     "solve_lower",
     "solve_upper",
     "logdet_from_cholesky",
@@ -201,11 +205,12 @@ def cho_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     return solve_upper(L, solve_lower(L, B))
 
 
-def cho_inverse(L: np.ndarray, *, overwrite: bool = False) -> np.ndarray:
+def cho_inverse(L: np.ndarray, *, overwrite: bool = False, mirror: bool = True) -> np.ndarray:
     """``(L L^T)^{-1}`` from its lower factor (LAPACK ``dpotri``), for trace terms only.
 
     ``dpotri`` costs ``2 n^3 / 3`` flops, two Cholesky-equivalents. The lower triangle it
-    returns is mirrored in place, block by block, without an ``n x n`` temporary.
+    returns is mirrored in place, block by block, without an ``n x n`` temporary (unless
+    ``mirror=False``).
 
     Parameters
     ----------
@@ -213,18 +218,108 @@ def cho_inverse(L: np.ndarray, *, overwrite: bool = False) -> np.ndarray:
         Lower Cholesky factor.
     overwrite : bool
         Let LAPACK overwrite ``L`` when it is Fortran-ordered (``L`` is garbage afterwards).
+    mirror : bool
+        ``False``: return only the lower triangle, the strict upper one zero (``dpotri`` leaves
+        the input's strict upper triangle, which is zeroed here when it is not already); the
+        symmetric inverse is then read by :func:`sym_matvec`, :func:`sym_lower_inner` and
+        :func:`sym_lower_rowsums` without the mirroring pass.
 
     Returns
     -------
     ndarray (N, N)
-        The symmetric inverse, Fortran-ordered.
+        The symmetric inverse (or its lower triangle), Fortran-ordered.
     """
     Lf = np.asfortranarray(L)
     inv, info = lapack.dpotri(Lf, lower=1, overwrite_c=int(overwrite and Lf is L))
     if info != 0:  # pragma: no cover
         raise NotPositiveDefiniteError(f"dpotri failed with info={info}")
-    mirror_lower(inv)
+    if mirror:
+        mirror_lower(inv)
+    elif inv.shape[0] > 1 and np.any(inv[0, 1:]):  # an input whose upper triangle is not 0
+        _zero_strict_upper(inv)
     return inv
+
+
+def _blas_view(A: np.ndarray, lower: bool) -> tuple[np.ndarray, int]:
+    """A Fortran-ordered view of ``A`` and the BLAS ``lower`` flag that names the same
+    triangle (a C-ordered array is the transpose of its Fortran view)."""
+    if A.flags.f_contiguous:
+        return A, int(lower)
+    if A.flags.c_contiguous:
+        return A.T, int(not lower)
+    return np.asfortranarray(A), int(lower)
+
+
+def scale_outer(A: np.ndarray, d: np.ndarray, *, add_diagonal: float = 0.0,
+                out: np.ndarray | None = None, block: int = 1 << 15) -> np.ndarray:
+    """``diag(d) A diag(d) + add_diagonal I`` into ``out`` (default: in place), in one pass.
+
+    Column blocks (of ``A``'s memory order) are scaled by ``d_i d_j`` while in cache, instead
+    of one pass by rows and one by columns. ``out`` keeps ``A``'s memory order.
+    """
+    n = A.shape[0]
+    if out is None:
+        out = A
+    At, Ot = (A.T, out.T) if A.flags.c_contiguous else (A, out)  # columns contiguous
+    cols = max(1, block // max(n, 1))
+    for j0 in range(0, A.shape[1], cols):
+        j1 = min(A.shape[1], j0 + cols)
+        o = Ot[:, j0:j1]
+        np.multiply(At[:, j0:j1], d[:, None], out=o)
+        o *= d[None, j0:j1]
+        if add_diagonal:
+            o[np.arange(j0, j1), np.arange(j1 - j0)] += add_diagonal
+    return out
+
+
+def sym_matvec(A: np.ndarray, x: np.ndarray, *, lower: bool = True) -> np.ndarray:
+    """``A x`` for a symmetric ``A`` of which only the ``lower`` (else upper) triangle is read.
+
+    BLAS ``dsymv`` reads half the matrix: about twice as fast as ``A @ x`` on an N x N matrix
+    that does not fit in cache (products by ``K`` are memory-bound). ``x`` (N,) or (N, k);
+    a few columns go one ``dsymv`` each (faster than one ``dsymm`` for k <= 8).
+    """
+    from scipy.linalg.blas import dsymm, dsymv
+
+    Af, lo = _blas_view(A, lower)
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim == 1:
+        return dsymv(1.0, Af, x, lower=lo)
+    if x.shape[1] > 8:
+        return dsymm(1.0, Af, np.asfortranarray(x), lower=lo)
+    return np.column_stack([dsymv(1.0, Af, np.ascontiguousarray(x[:, j]), lower=lo)
+                            for j in range(x.shape[1])])
+
+
+def _c_views(Al: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """C-ordered views of ``Al`` (or its transpose) and of the symmetric ``M`` (or its
+    transpose, equal to it): sums over ``Al * M`` are unchanged by transposing both or
+    ``M`` alone, and contiguous views pair element by element without copies."""
+    if not Al.flags.c_contiguous and Al.flags.f_contiguous:
+        Al = Al.T
+    if not M.flags.c_contiguous and M.flags.f_contiguous:
+        M = M.T
+    return np.ascontiguousarray(Al), np.ascontiguousarray(M)
+
+
+def sym_lower_inner(Al: np.ndarray, M: np.ndarray) -> float:
+    """``sum_ij A_ij M_ij`` for symmetric ``A`` given by ``Al``, its lower triangle with a zero
+    strict upper one (:func:`cho_inverse` with ``mirror=False``), and a symmetric ``M``.
+
+    ``= 2 sum(Al * M) - sum(diag(A) diag(M))``: one ``ddot`` pass, no temporary.
+    """
+    d = float(np.diagonal(Al) @ np.diagonal(M))
+    a, m = _c_views(Al, M)
+    return 2.0 * float(np.dot(a.ravel(), m.ravel())) - d
+
+
+def sym_lower_rowsums(Al: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Row sums of ``A * M`` (element-wise) for symmetric ``A`` given by its lower triangle
+    ``Al`` (zero strict upper) and a symmetric ``M``: ``rowsum(Al*M) + colsum(Al*M) - diag``,
+    two fused passes without an N x N temporary."""
+    d = np.diagonal(Al) * np.diagonal(M)
+    a, m = _c_views(Al, M)
+    return np.einsum("ij,ij->i", a, m) + np.einsum("ij,ij->j", a, m) - d
 
 
 def mirror_lower(A: np.ndarray, block: int = 256) -> np.ndarray:

@@ -138,7 +138,12 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
 
     def _lml(self, theta, kernel, mean, X, eval_gradient, state):
         k, mu = self._split(theta, kernel, mean)
-        K = k(X)
+        if eval_gradient and not self._multiclass:
+            # K and its derivative terms in one evaluation (a length scale's r^2 / l^2 is
+            # kept from K's exponent instead of a second kernel evaluation)
+            K, terms = k.value_and_gradient(X)
+        else:
+            K, terms = k(X), None
         post = self._posterior(K, mu(X), state.get("a"))
         state["a"] = post.a
         if not eval_gradient:
@@ -147,7 +152,9 @@ class GPClassifier(ClassifierMixin, BaseEstimator):
             g = inf.laplace_multiclass_lml_gradient(post, K, self.y_train_, k.gradient(X),
                                                     mu.gradient(X))
         else:
-            g = inf.laplace_binary_lml_gradient(post, K, k.gradient(X), mu.gradient(X))
+            assert terms is not None
+            g = inf.laplace_binary_lml_gradient(post, K, terms, mu.gradient(X),
+                                                overwrite_L=True)
         return post.lml, g
 
     # -- API ---------------------------------------------------------------------------------

@@ -15,13 +15,23 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.special import logsumexp, softmax
 
-from terragp._linalg import batched_cholesky, cho_inverse, cho_solve, cholesky, solve_lower
+from terragp._linalg import (
+    batched_cholesky,
+    cho_inverse,
+    cho_solve,
+    cholesky,
+    scale_outer,
+    solve_lower,
+    sym_lower_inner,
+    sym_lower_rowsums,
+    sym_matvec,
+)
 from terragp._rng import RNGLike, as_generator
 from terragp.errors import ConvergenceWarning
 from terragp.gp._exact_inference import (
@@ -32,6 +42,7 @@ from terragp.gp._exact_inference import (
     exact_posterior_append,
     exact_predict,
 )
+from terragp.gp.kernels import GradientTerm
 from terragp.gp.likelihoods import Likelihood
 from terragp.gp.solvers import CGSolver, factor_B, make_solver
 
@@ -170,9 +181,8 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
         With ``lml`` the Laplace approximation ``log q(y | X)`` (RW Alg. 3.1, line 10).
     """
     n = K.shape[0]
-    solve = make_solver(K, solver, cg_tol=cg_tol, max_cg=max_cg, precond_rank=precond_rank)
     a = np.zeros(n) if a0 is None else np.array(a0, dtype=float)
-    Ka = K @ a if a0 is not None else np.zeros(n)
+    Ka = sym_matvec(K, a) if a0 is not None else np.zeros(n)
     n_mv = 1 if a0 is not None else 0
     f = Ka + m
 
@@ -187,6 +197,10 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
         if not psi >= psi0:
             a, Ka, psi = np.zeros(n), np.zeros(n), psi0
             f = m.copy()
+        elif _at_mode(K, y, f, a, likelihood, tol):  # the warm start is the mode already
+            return laplace_binary_at_mode(K, y, m, likelihood, a, f, n_newton=0,
+                                          converged=True, n_matvec=n_mv + 1)
+    solve = make_solver(K, solver, cg_tol=cg_tol, max_cg=max_cg, precond_rank=precond_rank)
     converged = False
     it = 0
     while it < max_iter:
@@ -195,7 +209,7 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
         W, _ = positive_W(d2, d3)  # RW Alg. 3.1, line 4 (W+ for a non-log-concave likelihood)
         sW = np.sqrt(W)
         b = W * (f - m) + d1  # line 6 (with the mean)
-        Kb = K @ b
+        Kb = sym_matvec(K, b)
         n_mv += 1
         # lines 5 and 7: a = b - W^1/2 L^T \ (L \ (W^1/2 K b)), the solve by B = L L^T hidden
         z, KsWz = (solve.solve_tracking_K(sW, sW * Kb) if isinstance(solve, CGSolver)
@@ -204,7 +218,7 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
         # line 8 (f = K a + m) with a step-halving line search on Psi; K a_new = K a + K da
         da = a_new - a
         if KsWz is None:
-            Kda = K @ da
+            Kda = sym_matvec(K, da)
             n_mv += 1
         else:  # K a_new = K b - K W^1/2 z: CG formed K W^1/2 z already
             Kda = Kb - KsWz - Ka
@@ -225,6 +239,25 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
     return laplace_binary_at_mode(K, y, m, likelihood, a, f, n_newton=it, converged=converged,
                                   n_factorisations=solve.n_factorisations,
                                   n_matvec=n_mv + solve.n_matvec)
+
+
+def _at_mode(K: np.ndarray, y: np.ndarray, f: np.ndarray, a: np.ndarray,
+             likelihood: Likelihood, tol: float) -> bool:
+    """Whether the Newton step from ``f = K a + m`` is below the stopping rule of
+    :func:`laplace_binary` (a warm start at the mode: the same hyperparameters again).
+
+    With ``g = grad Psi = d log p / df - a`` the step is ``df = (K^-1 + W)^-1 g`` and its
+    gain ``1/2 g^T (K^-1 + W)^-1 g``; ``(K^-1 + W)^-1 <= K`` (``W >= 0``) bounds the gain by
+    ``1/2 g^T K g`` and ``|df|_inf <= |df|_2 <= sqrt(tr(K) g^T K g)``. One product by ``K``.
+    Only for a log-concave likelihood (no ``W`` clipped, where ``W+`` would not bound it).
+    """
+    _, d1, d2, _ = likelihood.derivatives(y, f)
+    if np.any(d2 > 0.0):
+        return False
+    g = d1 - a
+    gKg = float(g @ sym_matvec(K, g))
+    return (0.5 * gKg < tol
+            and math.sqrt(max(gKg, 0.0) * float(np.trace(K))) < math.sqrt(tol))
 
 
 def laplace_binary_at_mode(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Likelihood,
@@ -256,14 +289,17 @@ _SMALL_WK = 1e-10
 
 
 def laplace_binary_lml_gradient(post: LaplacePosterior, K: np.ndarray,
-                                kernel_gradients: Iterable[np.ndarray],
+                                kernel_gradients: Iterable[np.ndarray] | Iterable[GradientTerm],
                                 mean_gradient: np.ndarray,
-                                counts: dict | None = None) -> np.ndarray:
+                                counts: dict | None = None,
+                                overwrite_L: bool = False) -> np.ndarray:
     """RW Alg. 5.1 (lines 7-15), extended with prior-mean hyperparameters as in GPML.
 
     Lines 3-6 (the mode, ``W``, ``L`` and ``log q``) are the posterior ``post``. The only
-    O(N^3) step is ``B^-1`` from the factor ``L`` of the mode (``dpotri``, two
-    Cholesky-equivalents); everything else is O(N^2) per hyperparameter:
+    O(N^3) step is the lower triangle of ``B^-1`` from the factor ``L`` of the mode
+    (``dpotri``, two Cholesky-equivalents); everything else is O(N^2) per hyperparameter,
+    each symmetric matrix read by its lower triangle (:func:`terragp._linalg.sym_matvec`,
+    :func:`~terragp._linalg.sym_lower_inner`), without mirroring ``B^-1``:
 
     * line 7, ``R = W^1/2 B^-1 W^1/2``, scales ``B^-1`` in place;
     * line 8-9, ``diag((K^-1 + W)^-1)``: with ``Sigma = (K^-1 + W)^-1``,
@@ -273,28 +309,39 @@ def laplace_binary_lml_gradient(post: LaplacePosterior, K: np.ndarray,
     * lines 12-15, ``s2^T (b - K R b) = (s2 - R K s2)^T b``: two products by vectors once,
       then ``b = dK grad`` and ``tr(R dK)`` (element-wise) per hyperparameter.
 
+    ``kernel_gradients`` holds the matrices ``dK/dtheta_j`` or, cheaper, the
+    :class:`~terragp.gp.kernels.GradientTerm` of :meth:`Kernel.value_and_gradient
+    <terragp.gp.kernels.Kernel.value_and_gradient>`: a term ``dK = s K`` costs nothing
+    more (``tr(R K) = sum_i (K R)_ii`` and ``K [a, grad]`` are shared), a factor term
+    ``dK = K * F`` one element-wise product.
+
     Order: kernel log-hyperparameters, then mean hyperparameters. ``counts`` (optional) gets
     ``"cho_inverse"`` (calls of dpotri) and ``"solve_columns"`` (right-hand sides of the
-    few triangular solves of the fallback below).
+    few triangular solves of the fallback below). ``overwrite_L``: ``dpotri`` works in the
+    factor ``post.L`` itself (no N x N copy); ``post`` cannot be used after that (the
+    hyperparameter search, which drops each posterior after its gradient).
     """
     sW = np.sqrt(post.W)
     W, d3 = post.W, post.d3
-    R = cho_inverse(post.L)  # line 7: R = W^1/2 L^T \ (L \ W^1/2)   [N, N], F-ordered
-    R *= sW[:, None]
-    R *= sW[None, :]
-    Rc = R.T  # R is symmetric: its C-ordered view, to pair element-wise with K
+    # line 7: the lower triangle of B^-1  [N, N], F-ordered
+    Rl = cho_inverse(post.L, mirror=False, overwrite=overwrite_L)
+    scale_outer(Rl, sW)  # R = W^1/2 L^T \ (L \ W^1/2), lower triangle
     Kd = np.array(np.diagonal(K))
     # lines 8-9: diag(Sigma) = diag(K R) / W, Sigma = (K^-1 + W)^-1 (see the docstring)
     sig = np.zeros(len(W))
     pos = W > 0.0
-    kr = np.einsum("ij,ij->i", K, Rc)
+    kr = sym_lower_rowsums(Rl, K)
     sig[pos] = kr[pos] / W[pos]
     # where W_i K_ii is tiny the quotient loses digits; there, unless |d3| <= W (logistic:
     # the error is then below rounding), diag(Sigma)_i = K_ii - |L \ (W^1/2 k_i)|^2 directly
     few = (d3 != 0.0) & (W * Kd < _SMALL_WK) & (np.abs(d3) > W)
     if np.any(few):
         idx = np.flatnonzero(few)
-        C = solve_lower(post.L, K[:, idx] * sW[:, None])
+        if overwrite_L:  # the factor is gone: factorise B again (rare: probit tails)
+            L, _ = factor_B(K, sW)
+        else:
+            L = post.L
+        C = solve_lower(L, K[:, idx] * sW[:, None])
         sig[idx] = Kd[idx] - np.einsum("ij,ij->j", C, C)
         del C
     if counts is not None:
@@ -303,25 +350,47 @@ def laplace_binary_lml_gradient(post: LaplacePosterior, K: np.ndarray,
     # line 9: s2 = d(-1/2 log|B|)/df_hat = 1/2 diag(Sigma) d^3 log p(y|f_hat)
     # (dW/df = -d^3 log p gives the + sign)
     s2 = 0.5 * sig * d3
-    t = s2 - R @ (K @ s2)  # s2^T (b - K R b) = t^T b, lines 14-15
+    t = s2 - sym_matvec(Rl, sym_matvec(K, s2))  # s2^T (b - K R b) = t^T b, lines 14-15
     if post.W_raw is not None:
-        t = _clipped_correction(post, K, R, t)
+        t = _clipped_correction(post, K, Rl, t)
     a = post.a
     ag = np.column_stack([a, post.grad])
+    tr_RK = float(np.sum(kr))  # tr(R K), the trace of a term dK = s K
+    K_ag = None  # K [a, grad], computed once for the terms dK = s K
     grads = []
-    for dK in kernel_gradients:  # lines 11-15, line 11: C = dK/dtheta_j
-        u = dK @ ag  # [dK a, dK grad]: one pass over dK
+    for term in _gradient_terms(kernel_gradients):  # lines 11-15, line 11: C = dK/dtheta_j
+        if term.matrix is None:  # dK = s K
+            if K_ag is None:
+                K_ag = sym_matvec(K, ag)
+            u, tr = term.scale * K_ag, term.scale * tr_RK
+        else:
+            dK = term.matrix()
+            if term.is_factor:  # dK = K * F, F owned by the term: formed in place
+                dK *= K
+            u = term.scale * sym_matvec(dK, ag)  # [dK a, dK grad]
+            tr = term.scale * sym_lower_inner(Rl, dK)  # tr(R dK)
+            del dK
         # line 12: s1 = 1/2 a^T dK a - 1/2 tr(R dK); line 13: b = dK grad
-        s1 = 0.5 * float(a @ u[:, 0]) - 0.5 * float(np.einsum("ij,ij->", Rc, dK))
+        s1 = 0.5 * float(a @ u[:, 0]) - 0.5 * tr
         grads.append(s1 + float(t @ u[:, 1]))  # line 15
-        del u
     # mean: explicit a^T dm, implicit through f_hat: df_hat = (I + K W)^-1 dm = dm - K R dm,
     # so s2^T df_hat = t^T dm
     grads.extend(((a + t) @ mean_gradient).tolist())
     return np.asarray(grads, dtype=float)
 
 
-def _clipped_correction(post: LaplacePosterior, K: np.ndarray, R: np.ndarray,
+def _gradient_terms(kernel_gradients: Iterable[np.ndarray] | Iterable[GradientTerm]
+                    ) -> Iterator[GradientTerm]:
+    """The derivatives as :class:`GradientTerm`, whether given as terms or as matrices."""
+    for g in kernel_gradients:
+        yield g if isinstance(g, GradientTerm) else GradientTerm(matrix=_matrix_of(g))
+
+
+def _matrix_of(dK: np.ndarray):
+    return lambda: dK  # read only: a plain derivative matrix is not overwritten
+
+
+def _clipped_correction(post: LaplacePosterior, K: np.ndarray, Rl: np.ndarray,
                         t0: np.ndarray) -> np.ndarray:
     """``(I + W K)^-1 s2`` with the true ``W`` where :func:`positive_W` clipped it.
 
@@ -335,7 +404,7 @@ def _clipped_correction(post: LaplacePosterior, K: np.ndarray, R: np.ndarray,
     C = np.flatnonzero(post.W_raw != post.W)
     w = post.W_raw[C] - post.W[C]
     KC = K[:, C]
-    RKC = R @ KC  # [N, |C|]
+    RKC = sym_matvec(Rl, KC)  # [N, |C|], R by its lower triangle
     G = -RKC
     G[C, np.arange(C.size)] += 1.0
     S = np.eye(C.size) + w[:, None] * (KC[C] - KC.T @ RKC)

@@ -22,13 +22,14 @@ Rasmussen, C. E. and Williams, C. K. I. (2006). Gaussian Processes for Machine L
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any, Literal, NamedTuple, overload
 
 import numpy as np
 from sklearn.base import BaseEstimator
 
 __all__ = [
+    "GradientTerm",
     "Hyperparameter",
     "Kernel",
     "ConstantKernel",
@@ -52,11 +53,38 @@ class Hyperparameter(NamedTuple):
     fixed: bool
 
 
+class GradientTerm(NamedTuple):
+    """One ``dK/dtheta_j`` in the cheapest form a kernel knows (:meth:`Kernel.value_and_gradient`).
+
+    ``matrix`` None: ``dK = scale * K``. ``is_factor``: ``dK = scale * K * matrix()``
+    element-wise, and the factor ``matrix()`` returns is the caller's (it may overwrite it).
+    Otherwise ``dK = scale * matrix()``, read only. ``matrix()`` returns a symmetric array;
+    call it at most once, in theta order.
+    """
+
+    scale: float = 1.0
+    matrix: Callable[[], np.ndarray] | None = None
+    is_factor: bool = False
+
+
 def _as_2d(X: np.ndarray) -> np.ndarray:
     X = np.asarray(X, dtype=np.float64)
     if X.ndim == 1:
         X = X[:, None]
     return X
+
+
+def _half_neg_sq_dist(X: np.ndarray) -> np.ndarray:
+    """``-||x_i - x_j||^2 / 2`` (N, N) in one buffer and four passes: the exponent of the
+    squared exponential, ``x_i . x_j - |x_i|^2 / 2 - |x_j|^2 / 2``, clipped at 0 (rounding)
+    with an exact 0 diagonal."""
+    hx = 0.5 * np.einsum("ij,ij->i", X, X)
+    Z = X @ X.T  # [N, N]; numpy computes X X^T with syrk: exactly symmetric
+    Z -= hx[:, None]
+    Z -= hx[None, :]
+    np.minimum(Z, 0.0, out=Z)
+    np.fill_diagonal(Z, 0.0)
+    return Z
 
 
 def _sq_dist(X: np.ndarray, Y: np.ndarray | None) -> np.ndarray:
@@ -173,6 +201,27 @@ class Kernel(BaseEstimator):
         """Yield ``dK(X, X)/dtheta_j`` (N, N) for each free log-hyperparameter, in theta order."""
         yield from self._gradient(_as_2d(X))
 
+    def value_and_gradient(self, X: np.ndarray) -> tuple[np.ndarray, Iterator[GradientTerm]]:
+        """``K(X, X)`` and its derivatives ``dK/dtheta_j`` (theta order) as :class:`GradientTerm`.
+
+        Where a kernel's derivatives are ``K`` times a scalar or an element-wise factor (a
+        constant's ``dK/dlog c = K``, the squared exponential's ``dK/dlog l = K * r^2 / l^2``,
+        and products of such kernels), the terms say so and reuse what the evaluation of ``K``
+        computed: an LML gradient then needs no ``dK`` matrix for a scale and one factor
+        matrix for a length scale (seed 000's kernel: one N x N matrix instead of two full
+        derivative evaluations). Other kernels yield their :meth:`gradient` matrices, lazily.
+        """
+        X = _as_2d(X)
+        K, terms = self._K_terms(X)
+        if terms is None:
+            return K, (GradientTerm(matrix=_owned(dK)) for dK in self._gradient(X))
+        return K, iter(terms)
+
+    def _K_terms(self, X: np.ndarray) -> tuple[np.ndarray, list[GradientTerm] | None]:
+        """``K(X, X)`` and its derivatives as scale or factor terms; ``None`` where some
+        derivative is neither (then :meth:`value_and_gradient` falls back on ``_gradient``)."""
+        return self._K(X, None), None
+
     def _K(self, X: np.ndarray, Y: np.ndarray | None) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
 
@@ -240,6 +289,10 @@ class Kernel(BaseEstimator):
         return cls(**params)
 
 
+def _owned(A: np.ndarray) -> Callable[[], np.ndarray]:
+    return lambda: A
+
+
 def _bounds_array(bounds: Bounds, n: int) -> tuple[np.ndarray, bool]:
     if isinstance(bounds, str):
         if bounds != "fixed":
@@ -272,6 +325,9 @@ class ConstantKernel(Kernel):
         if not self.hyperparameters[0].fixed:
             # d c / d log c = c
             yield np.full((X.shape[0], X.shape[0]), float(self.constant_value))
+
+    def _K_terms(self, X):
+        return self._K(X, None), ([] if self.hyperparameters[0].fixed else [GradientTerm()])
 
     def diag(self, X):
         return np.full(_as_2d(X).shape[0], float(self.constant_value))
@@ -310,11 +366,34 @@ class SquaredExponential(Kernel):
 
     def _K(self, X, Y):
         Xs = self._scaled(X)
-        Ys = None if Y is None else self._scaled(Y)
-        K = _sq_dist(Xs, Ys)  # r^2 / l^2
+        if Y is None:
+            Z = _half_neg_sq_dist(Xs)  # -r^2 / (2 l^2)
+            np.exp(Z, out=Z)
+            return Z
+        K = _sq_dist(Xs, self._scaled(Y))  # r^2 / l^2
         K *= -0.5
         np.exp(K, out=K)
         return K
+
+    def _K_terms(self, X):
+        if self.hyperparameters[0].fixed:
+            return self._K(X, None), []
+        Xs = self._scaled(X)
+        if self.anisotropic:
+            def factor(d: int) -> Callable[[], np.ndarray]:
+                def f() -> np.ndarray:  # dK/dlog l_d = K (x_d - y_d)^2 / l_d^2
+                    diff = Xs[:, d:d + 1] - Xs[:, d:d + 1].T
+                    diff *= diff
+                    return diff
+                return f
+            return self._K(X, None), [GradientTerm(matrix=factor(d), is_factor=True)
+                                      for d in range(X.shape[1])]
+        Z = _half_neg_sq_dist(Xs)  # -r^2 / (2 l^2), kept for the factor
+
+        def r2() -> np.ndarray:  # dK/dlog l = K r^2 / l^2
+            return np.multiply(Z, -2.0, out=Z)
+
+        return np.exp(Z), [GradientTerm(matrix=r2, is_factor=True)]
 
     def _gradient(self, X):
         if self.hyperparameters[0].fixed:
@@ -368,6 +447,9 @@ class DotProduct(Kernel):
         if not self.hyperparameters[0].fixed:
             yield np.full((X.shape[0], X.shape[0]), 2.0 * float(self.sigma_0) ** 2)
 
+    def _K_terms(self, X):
+        return self._K(X, None), ([] if self.hyperparameters[0].fixed else None)
+
     def diag(self, X):
         X = _as_2d(X)
         return np.einsum("ij,ij->i", X, X) + float(self.sigma_0) ** 2
@@ -398,6 +480,9 @@ class WhiteKernel(Kernel):
     def _gradient(self, X):
         if not self.hyperparameters[0].fixed:
             yield float(self.noise_level) * np.eye(X.shape[0])
+
+    def _K_terms(self, X):  # dK/dlog s = s I = K
+        return self._K(X, None), ([] if self.hyperparameters[0].fixed else [GradientTerm()])
 
     def diag(self, X):
         return np.full(_as_2d(X).shape[0], float(self.noise_level))
@@ -458,6 +543,9 @@ class Product(_Binary):
     """``k1 * k2`` (element-wise), evaluated in place: a constant factor only scales."""
 
     def _K(self, X, Y):
+        flat = _se_dot_factors(self)
+        if flat is not None:
+            return _se_dot_eval(flat, X, Y, keep_exponent=False)[0]
         if isinstance(self.k1, ConstantKernel):
             K = self.k2._K(X, Y)
             K *= float(self.k1.constant_value)
@@ -470,6 +558,37 @@ class Product(_Binary):
         K2 = self.k2._K(X, Y)
         K *= K2
         return K
+
+    def _K_terms(self, X):
+        flat = _se_dot_factors(self)
+        if flat is not None:  # seed 000's kernel: one fused evaluation, the exponent kept
+            K, Z = _se_dot_eval(flat, X, None, keep_exponent=True)
+            assert Z is not None
+            terms: list[GradientTerm] = []
+            for f in flat:
+                if isinstance(f, ConstantKernel) and not f.hyperparameters[0].fixed:
+                    terms.append(GradientTerm())  # dK/dlog c = K
+                elif isinstance(f, SquaredExponential) and not f.hyperparameters[0].fixed:
+                    def r2(Z: np.ndarray = Z) -> np.ndarray:  # dK/dlog l = K r^2 / l^2
+                        return np.multiply(Z, -2.0, out=Z)
+                    terms.append(GradientTerm(matrix=r2, is_factor=True))
+            return K, terms
+        # d(K1 * K2)/dtheta_1 = (K1 * F) * K2 = K * F: scale and factor terms carry over
+        for kc, ko in ((self.k1, self.k2), (self.k2, self.k1)):
+            if isinstance(kc, ConstantKernel):
+                K, to = ko._K_terms(X)
+                K *= float(kc.constant_value)
+                tc = [] if kc.hyperparameters[0].fixed else [GradientTerm()]
+                if to is None:
+                    return K, None
+                return K, (tc + to if kc is self.k1 else to + tc)
+        K, t1 = self.k1._K_terms(X)
+        K2, t2 = self.k2._K_terms(X)
+        K *= K2
+        del K2
+        if t1 is None or t2 is None:
+            return K, None
+        return K, t1 + t2
 
     def _gradient(self, X):
         if self.k1.n_dims:
@@ -489,6 +608,89 @@ class Product(_Binary):
 
     def __repr__(self) -> str:
         return f"{self.k1!r} * {self.k2!r}"
+
+
+def _flat_product(k: Kernel) -> list[Kernel]:
+    if isinstance(k, Product):
+        return _flat_product(k.k1) + _flat_product(k.k2)
+    return [k]
+
+
+def _se_dot_factors(k: Product) -> list[Kernel] | None:
+    """The factors of a product of constants, one isotropic squared exponential and at most
+    one dot product without a free hyperparameter (seed 000's kernel and its kin), in theta
+    order; ``None`` for any other product."""
+    flat = _flat_product(k)
+    kinds = [type(f) for f in flat]
+    if kinds.count(SquaredExponential) != 1 or kinds.count(DotProduct) > 1:
+        return None
+    if any(t not in (ConstantKernel, SquaredExponential, DotProduct) for t in kinds):
+        return None
+    for f in flat:
+        if isinstance(f, SquaredExponential) and f.anisotropic:
+            return None
+        if isinstance(f, DotProduct) and not f.hyperparameters[0].fixed:
+            return None
+    return flat
+
+
+#: Elements per row block of the fused evaluation (a block stays in cache).
+_FUSED_BLOCK = 1 << 15
+
+
+def _se_dot_eval(flat: list[Kernel], X: np.ndarray, Y: np.ndarray | None,
+                 keep_exponent: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """``c exp(-r^2 / (2 l^2)) (x . y + s0^2)`` from one Gram matrix ``G = X Y^T``.
+
+    The squared exponential's exponent is ``(G - |x|^2 / 2 - |y|^2 / 2) / l^2`` and the dot
+    product is ``G`` itself: one ``X Y^T`` instead of two, and the element-wise work done row
+    block by row block in cache (the exponent, its exponential, the product) instead of
+    full-matrix passes. ``keep_exponent`` also returns the exponent ``-r^2 / (2 l^2)`` as an
+    N x M array (the length-scale derivative's factor is ``-2`` times it).
+    """
+    c = 1.0
+    se: SquaredExponential | None = None
+    dot: DotProduct | None = None
+    for f in flat:
+        if isinstance(f, ConstantKernel):
+            c *= float(f.constant_value)
+        elif isinstance(f, SquaredExponential):
+            se = f
+        elif isinstance(f, DotProduct):
+            dot = f
+    assert se is not None
+    inv_l2 = 1.0 / float(se.length_scale) ** 2
+    sym = Y is None
+    Yv = X if Y is None else Y
+    if Yv.shape[1] != X.shape[1]:
+        raise ValueError(f"X has {X.shape[1]} features but Y has {Yv.shape[1]}")
+    hx = (0.5 * inv_l2) * np.einsum("ij,ij->i", X, X)
+    hy = hx if sym else (0.5 * inv_l2) * np.einsum("ij,ij->i", Yv, Yv)
+    G = X @ Yv.T  # [N, M]; X X^T by syrk: exactly symmetric
+    n, m = G.shape
+    Z = np.empty_like(G) if keep_exponent else None
+    K = G if (dot is not None or Z is None) else np.empty_like(G)
+    s0 = float(dot.sigma_0) ** 2 if dot is not None else 0.0
+    rows = max(1, _FUSED_BLOCK // max(m, 1))
+    for i0 in range(0, n, rows):
+        i1 = min(n, i0 + rows)
+        g = G[i0:i1]
+        z = g * inv_l2 if Z is None else np.multiply(g, inv_l2, out=Z[i0:i1])
+        z -= hx[i0:i1, None]
+        z -= hy[None, :]
+        np.minimum(z, 0.0, out=z)  # r^2 >= 0 despite rounding
+        if sym:
+            np.fill_diagonal(z[:, i0:i1], 0.0)
+        e = np.exp(z, out=z) if Z is None else np.exp(z)
+        if c != 1.0:
+            e *= c
+        if dot is None:
+            K[i0:i1] = e
+        else:
+            if s0 != 0.0:
+                g += s0
+            g *= e
+    return K, Z
 
 
 _KERNEL_TYPES = {c.__name__: c for c in

@@ -25,7 +25,7 @@ from typing import Protocol
 
 import numpy as np
 
-from terragp._linalg import cho_solve, cholesky
+from terragp._linalg import cho_solve, cholesky, scale_outer, sym_matvec
 
 __all__ = [
     "CGSolver",
@@ -51,9 +51,7 @@ def factor_B(K: np.ndarray, sW: np.ndarray) -> tuple[np.ndarray, float]:
 
     Returns the lower factor ``L`` and the jitter added (see :func:`terragp._linalg.cholesky`).
     """
-    B = K * sW[:, None]  # [N, N]
-    B *= sW[None, :]
-    B[np.diag_indices_from(B)] += 1.0
+    B = scale_outer(K, sW, add_diagonal=1.0, out=np.empty_like(K))  # [N, N], one pass
     return cholesky(B, overwrite=True, what="B = I + W^1/2 K W^1/2")
 
 
@@ -122,7 +120,7 @@ class CGSolver:
         K = self.K
         prec = _woodbury_preconditioner(self.G, sW) if self.G is not None else None
         x = self._z.copy()
-        Kx = K @ (sW * x)  # K W^1/2 x, kept in step with x
+        Kx = sym_matvec(K, sW * x)  # K W^1/2 x, kept in step with x (dsymv: half of K)
         res = r - (x + sW * Kx)
         nm = 1
         zr = prec(res) if prec is not None else res
@@ -133,7 +131,7 @@ class CGSolver:
         for _ in range(self.max_iter):
             if ok:
                 break
-            Kp = K @ (sW * p)
+            Kp = sym_matvec(K, sW * p)
             nm += 1
             Ap = p + sW * Kp
             alpha = rz / float(p @ Ap)
