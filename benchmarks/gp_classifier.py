@@ -56,6 +56,7 @@ def make_problem(n_train: int, n_test: int, d: int, seed: int):
 
 
 def _run_sklearn(args, X, y, Xs, q):
+    _limit_threads(args)
     from sklearn.gaussian_process import GaussianProcessClassifier, _gpc
     from sklearn.gaussian_process import kernels as sk
 
@@ -86,6 +87,7 @@ def _run_sklearn(args, X, y, Xs, q):
 
 
 def _run_terragp(args, X, y, Xs, q):
+    _limit_threads(args)
     from terragp.gp import GPClassifier, berczi_kernel
 
     kern = berczi_kernel(THETA3, THETA4)
@@ -136,15 +138,32 @@ def _chol_equivalents(n: int, n_factorisations: int, n_inverse: int, n_matvec: i
     return flops / chol
 
 
-def _run_lml_counts(args, X, y, q):
-    """One LML + gradient (RW Alg. 5.1) as the optimiser evaluates it, phase by phase."""
-    from terragp.gp import GPClassifier, berczi_kernel
+def _limit_threads(args) -> None:
+    """``--threads`` BLAS threads in this process (0: the library's default)."""
+    if args.threads > 0:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(args.threads)
+
+
+def _run_lml_counts(args, X, y, off_mode, q):
+    """One LML + gradient (RW Alg. 5.1) as the optimiser evaluates it, phase by phase.
+
+    The seed-000 kernel with ``LogMean(1, 1)``. ``off_mode`` False: at the fitted
+    hyperparameters, Newton warm-started at their mode (what the fit computed); True: at
+    hyperparameters moved by 0.01 in log space, Newton from the old mode (the optimiser's
+    next evaluation).
+    """
+    from terragp.gp import GPClassifier, LogMean, berczi_kernel
     from terragp.gp import inference as inf
     from terragp.gp.solvers import CG_MIN_N, factor_B
 
-    clf = GPClassifier(kernel=berczi_kernel(THETA3, THETA4), optimizer=None,
-                       solver=args.solver).fit(X, y)
+    _limit_threads(args)
+    clf = GPClassifier(kernel=berczi_kernel(THETA3, THETA4), mean=LogMean(1.0, 1.0),
+                       optimizer=None, solver=args.solver).fit(X, y)
     k, mu, lik = clf.kernel_, clf.mean_, clf.likelihood_
+    if off_mode:  # the optimiser's next step: theta moved by 0.01, Newton from the old mode
+        k = k.clone_with_theta(k.theta + 0.01)
     a0 = clf.posterior_.a
     sW = np.sqrt(clf.posterior_.W)
     rank = 300 if (args.solver == "cg" or (args.solver == "auto" and len(y) >= CG_MIN_N)) else 0
@@ -154,20 +173,22 @@ def _run_lml_counts(args, X, y, q):
         t0, c0 = time.perf_counter(), time.process_time()
         factor_B(K, sW)  # the reference: one Cholesky of the same size, same run
         t1, c1 = time.perf_counter(), time.process_time()
-        K = k(X)  # RW Alg. 5.1, the whole evaluation from here (as GPClassifier._lml)
+        del K
+        # RW Alg. 5.1, the whole evaluation from here, as GPClassifier._lml does it
+        K, terms = k.value_and_gradient(X)
         m = mu(X)
         t2 = time.perf_counter()
         post = inf.laplace_binary(K, clf.y_train_, m, lik, a0=a0, solver=args.solver)
         t3 = time.perf_counter()
         counts: dict = {}
-        g = inf.laplace_binary_lml_gradient(post, K, k.gradient(X), mu.gradient(X),
-                                            counts=counts)
+        n_fact, n_newton, n_matvec = post.n_factorisations, post.n_newton, post.n_matvec
+        g = inf.laplace_binary_lml_gradient(post, K, terms, mu.gradient(X), counts=counts,
+                                            overwrite_L=True)
         t4, c4 = time.perf_counter(), time.process_time()
         rows.append(dict(chol=t1 - t0, kernel=t2 - t1, newton=t3 - t2, grad=t4 - t3,
                          total=t4 - t1, chol_cpu=c1 - c0, total_cpu=c4 - c1,
-                         n_newton=post.n_newton, n_fact=post.n_factorisations,
-                         n_matvec=post.n_matvec, **counts))
-        del K
+                         n_newton=n_newton, n_fact=n_fact, n_matvec=n_matvec, **counts))
+        del K, post
     med = {key: statistics.median(r[key] for r in rows) for key in
            ("chol", "kernel", "newton", "grad", "total", "chol_cpu", "total_cpu")}
     r0 = rows[-1]
@@ -175,12 +196,13 @@ def _run_lml_counts(args, X, y, q):
                                           r0["n_matvec"], r0["solve_columns"], rank)
     med.update(n=len(y), n_newton=r0["n_newton"], n_fact=r0["n_fact"],
                n_matvec=r0["n_matvec"], n_inverse=r0["cho_inverse"],
-               solve_columns=r0["solve_columns"], lml=float(post.lml), gradient=np.asarray(g))
+               solve_columns=r0["solve_columns"], gradient=np.asarray(g))
     q.put(med)
 
 
 def _run_update(args, X, y, Xn, yn, q):
     """Median time of adding ``len(yn)`` labels to a fitted model, against a refit."""
+    _limit_threads(args)
     import copy
 
     from terragp.gp import GPClassifier, berczi_kernel
@@ -204,6 +226,7 @@ def _run_update(args, X, y, Xn, yn, q):
 
 
 def _run_grad(args, which, X, y, q):
+    _limit_threads(args)
     if which == "sklearn":
         from sklearn.gaussian_process import GaussianProcessClassifier
         from sklearn.gaussian_process import kernels as sk
@@ -228,6 +251,20 @@ def _run_grad(args, which, X, y, q):
         cpus.append(time.process_time() - c0)
     q.put(dict(t=statistics.median(times), cpu=statistics.median(cpus), lml=float(lml),
                grad=np.asarray(g)))
+
+
+def _print_counts(args, c: dict, off_mode: bool) -> None:
+    where = ("theta + 0.01, Newton from the old mode" if off_mode
+             else "at the fitted theta, warm start at its mode")
+    print(f"\nLML + gradient at n={c['n']} (RW Alg. 5.1, seed-000 kernel + LogMean, {where}; "
+          f"medians of {args.count_repeats}): {c['flop_equiv']:.2f} Cholesky-equivalents by "
+          f"flops ({c['n_fact']} factorisation, {c['n_inverse']} inverse from the factor, "
+          f"{c['n_matvec']} products by K, {c['solve_columns']} solve columns; "
+          f"{c['n_newton']} Newton); wall {c['total']:.2f}s = "
+          f"{c['total'] / c['chol']:.2f} x one Cholesky ({c['chol']:.3f}s): kernel "
+          f"{c['kernel']:.3f}s, Newton + factor {c['newton']:.3f}s, gradient "
+          f"{c['grad']:.3f}s; CPU {c['total_cpu'] / c['chol_cpu']:.2f} x one Cholesky "
+          f"({c['chol_cpu']:.3f}s)")
 
 
 def _in_process(target, *a):
@@ -258,6 +295,8 @@ def main(argv=None) -> int:
                     "timing (0 to skip)")
     ap.add_argument("--update-k", type=int, default=50, help="labels added by the update")
     ap.add_argument("--update-repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=0, help="BLAS threads of every process "
+                    "(0: the library's default, every core)")
     ap.add_argument("--no-counts", dest="counts", action="store_false",
                     help="skip the Cholesky-equivalent counts of the fit")
     args = ap.parse_args(argv)
@@ -269,7 +308,7 @@ def main(argv=None) -> int:
         from threadpoolctl import threadpool_info
 
         blas = [(i["internal_api"], i.get("num_threads")) for i in threadpool_info()]
-        print(f"BLAS: {blas}")
+        print(f"BLAS: {blas}; --threads {args.threads or 'default'} in every process")
     except Exception:  # pragma: no cover
         pass
     res = {"terragp": [], "sklearn": []}
@@ -323,15 +362,8 @@ def main(argv=None) -> int:
               f"({t['chol_t']:.2f}s, same process)")
     if args.count_n:
         Xc, yc, _, _ = make_problem(args.count_n, 1, args.d, args.seed)
-        c = _in_process(_run_lml_counts, args, Xc, yc)
-        print(f"\nLML + gradient at n={c['n']} (RW Alg. 5.1, warm start at the mode, medians of "
-              f"{args.count_repeats}): {c['flop_equiv']:.2f} Cholesky-equivalents by flops "
-              f"({c['n_fact']} factorisation, {c['n_inverse']} inverse from the factor, "
-              f"{c['n_matvec']} products by K, {c['solve_columns']} solve columns; "
-              f"{c['n_newton']} Newton); wall {c['total']:.2f}s = "
-              f"{c['total'] / c['chol']:.2f} x one Cholesky ({c['chol']:.2f}s): kernel "
-              f"{c['kernel']:.2f}s, Newton + factor {c['newton']:.2f}s, gradient "
-              f"{c['grad']:.2f}s (with dK); CPU {c['total_cpu'] / c['chol_cpu']:.2f} x")
+        for off_mode in (False, True):
+            _print_counts(args, _in_process(_run_lml_counts, args, Xc, yc, off_mode), off_mode)
     if args.update_n:
         Xa, ya, _, _ = make_problem(args.update_n + args.update_k, 1, args.d, args.seed + 1)
         u = _in_process(_run_update, args, Xa[:args.update_n], ya[:args.update_n],

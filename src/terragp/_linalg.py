@@ -251,19 +251,29 @@ def _blas_view(A: np.ndarray, lower: bool) -> tuple[np.ndarray, int]:
 
 
 def scale_outer(A: np.ndarray, d: np.ndarray, *, add_diagonal: float = 0.0,
-                out: np.ndarray | None = None, block: int = 1 << 15) -> np.ndarray:
+                out: np.ndarray | None = None, lower_only: bool = False,
+                block: int = 1 << 15) -> np.ndarray:
     """``diag(d) A diag(d) + add_diagonal I`` into ``out`` (default: in place), in one pass.
 
     Column blocks (of ``A``'s memory order) are scaled by ``d_i d_j`` while in cache, instead
     of one pass by rows and one by columns. ``out`` keeps ``A``'s memory order.
+    ``lower_only`` (a Fortran-ordered ``A`` in place): only the lower triangle is scaled (the
+    strict upper one is left as it is).
     """
     n = A.shape[0]
     if out is None:
         out = A
     At, Ot = (A.T, out.T) if A.flags.c_contiguous else (A, out)  # columns contiguous
+    if lower_only and not (out is A and A.flags.f_contiguous):
+        raise ValueError("lower_only scales a Fortran-ordered matrix in place")
     cols = max(1, block // max(n, 1))
     for j0 in range(0, A.shape[1], cols):
         j1 = min(A.shape[1], j0 + cols)
+        if lower_only:  # rows j0: of the column block hold its lower-triangle part
+            o = Ot[j0:, j0:j1]
+            o *= d[j0:, None]
+            o *= d[None, j0:j1]
+            continue
         o = Ot[:, j0:j1]
         np.multiply(At[:, j0:j1], d[:, None], out=o)
         o *= d[None, j0:j1]
@@ -291,35 +301,46 @@ def sym_matvec(A: np.ndarray, x: np.ndarray, *, lower: bool = True) -> np.ndarra
                             for j in range(x.shape[1])])
 
 
-def _c_views(Al: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """C-ordered views of ``Al`` (or its transpose) and of the symmetric ``M`` (or its
-    transpose, equal to it): sums over ``Al * M`` are unchanged by transposing both or
-    ``M`` alone, and contiguous views pair element by element without copies."""
-    if not Al.flags.c_contiguous and Al.flags.f_contiguous:
-        Al = Al.T
-    if not M.flags.c_contiguous and M.flags.f_contiguous:
-        M = M.T
-    return np.ascontiguousarray(Al), np.ascontiguousarray(M)
+def _lower_blocks(Al: np.ndarray, M: np.ndarray, block: int = 1 << 15):
+    """Column blocks ``(j0, j1, a, m)`` of the lower triangle: ``a = Al[j0:, j0:j1]`` of the
+    Fortran-ordered ``Al`` and the same entries ``m`` of the symmetric ``M`` (read by rows of
+    a C-ordered ``M``, ``M = M^T``), both contiguous in memory; the strict upper triangle of
+    ``Al`` (zero) is never read."""
+    Af = Al if Al.flags.f_contiguous else np.asfortranarray(Al)
+    Mf = M if M.flags.f_contiguous else M.T  # M symmetric: M.T[i, j] = M[i, j]
+    n = Af.shape[0]
+    cols = max(1, block // max(n, 1))
+    for j0 in range(0, n, cols):
+        j1 = min(n, j0 + cols)
+        yield j0, j1, Af[j0:, j0:j1], Mf[j0:, j0:j1]
 
 
 def sym_lower_inner(Al: np.ndarray, M: np.ndarray) -> float:
     """``sum_ij A_ij M_ij`` for symmetric ``A`` given by ``Al``, its lower triangle with a zero
     strict upper one (:func:`cho_inverse` with ``mirror=False``), and a symmetric ``M``.
 
-    ``= 2 sum(Al * M) - sum(diag(A) diag(M))``: one ``ddot`` pass, no temporary.
+    ``= 2 sum_{i >= j} A_ij M_ij - sum_i A_ii M_ii``, by column blocks of the lower triangle
+    only: half of each matrix is read, and no temporary.
     """
-    d = float(np.diagonal(Al) @ np.diagonal(M))
-    a, m = _c_views(Al, M)
-    return 2.0 * float(np.dot(a.ravel(), m.ravel())) - d
+    tot = 0.0
+    for _, _, a, m in _lower_blocks(Al, M):
+        tot += float(np.einsum("ij,ij->", a, m))
+    return 2.0 * tot - float(np.diagonal(Al) @ np.diagonal(M))
 
 
 def sym_lower_rowsums(Al: np.ndarray, M: np.ndarray) -> np.ndarray:
     """Row sums of ``A * M`` (element-wise) for symmetric ``A`` given by its lower triangle
-    ``Al`` (zero strict upper) and a symmetric ``M``: ``rowsum(Al*M) + colsum(Al*M) - diag``,
-    two fused passes without an N x N temporary."""
-    d = np.diagonal(Al) * np.diagonal(M)
-    a, m = _c_views(Al, M)
-    return np.einsum("ij,ij->i", a, m) + np.einsum("ij,ij->j", a, m) - d
+    ``Al`` (zero strict upper) and a symmetric ``M``: the lower triangle's row sums plus its
+    column sums minus the diagonal, by column blocks of the lower triangle (half of each
+    matrix is read; the temporaries are one block)."""
+    n = Al.shape[0]
+    out = -(np.diagonal(Al) * np.diagonal(M))
+    for j0, j1, a, m in _lower_blocks(Al, M):
+        p = a * m  # [n - j0, j1 - j0], in cache
+        out[j0:] += p.sum(axis=1)
+        out[j0:j1] += p.sum(axis=0)
+    assert out.shape == (n,)
+    return out
 
 
 def mirror_lower(A: np.ndarray, block: int = 256) -> np.ndarray:

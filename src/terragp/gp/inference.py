@@ -325,7 +325,7 @@ def laplace_binary_lml_gradient(post: LaplacePosterior, K: np.ndarray,
     W, d3 = post.W, post.d3
     # line 7: the lower triangle of B^-1  [N, N], F-ordered
     Rl = cho_inverse(post.L, mirror=False, overwrite=overwrite_L)
-    scale_outer(Rl, sW)  # R = W^1/2 L^T \ (L \ W^1/2), lower triangle
+    scale_outer(Rl, sW, lower_only=True)  # R = W^1/2 L^T \ (L \ W^1/2), lower triangle
     Kd = np.array(np.diagonal(K))
     # lines 8-9: diag(Sigma) = diag(K R) / W, Sigma = (K^-1 + W)^-1 (see the docstring)
     sig = np.zeros(len(W))

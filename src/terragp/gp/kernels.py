@@ -569,9 +569,8 @@ class Product(_Binary):
                 if isinstance(f, ConstantKernel) and not f.hyperparameters[0].fixed:
                     terms.append(GradientTerm())  # dK/dlog c = K
                 elif isinstance(f, SquaredExponential) and not f.hyperparameters[0].fixed:
-                    def r2(Z: np.ndarray = Z) -> np.ndarray:  # dK/dlog l = K r^2 / l^2
-                        return np.multiply(Z, -2.0, out=Z)
-                    terms.append(GradientTerm(matrix=r2, is_factor=True))
+                    # dK/dlog l = K r^2 / l^2 = -2 K Z
+                    terms.append(GradientTerm(scale=-2.0, matrix=_owned(Z), is_factor=True))
             return K, terms
         # d(K1 * K2)/dtheta_1 = (K1 * F) * K2 = K * F: scale and factor terms carry over
         for kc, ko in ((self.k1, self.k2), (self.k2, self.k1)):
