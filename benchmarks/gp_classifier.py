@@ -139,8 +139,13 @@ def _chol_equivalents(n: int, n_factorisations: int, n_inverse: int, n_matvec: i
 
 
 def _limit_threads(args) -> None:
-    """``--threads`` BLAS threads in this process (0: the library's default)."""
+    """``--threads`` BLAS threads in this process (0: the library's default).
+
+    scipy loads its own OpenBLAS beside numpy's: it is imported first, so that the limit
+    reaches both (a limit set before a library is loaded does not apply to it).
+    """
     if args.threads > 0:
+        import scipy.linalg  # noqa: F401
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(args.threads)

@@ -3,9 +3,10 @@
 Both pick ``m`` of the training inputs (so a model with ``m = n`` has the training inputs
 themselves, and a sparse model equals the exact one):
 
-- :func:`kmeans_plusplus_inducing`: the k-means++ seeding of Arthur & Vassilvitskii (2007),
-  scikit-learn's :func:`sklearn.cluster.kmeans_plusplus` (the points returned are training
-  inputs, not cluster centres);
+- :func:`kmeans_plusplus_inducing`: the greedy k-means++ seeding of Arthur & Vassilvitskii
+  (2007), the same indices as scikit-learn's :func:`sklearn.cluster.kmeans_plusplus` for the
+  same seed, computed without its per-step checks (the points returned are training inputs,
+  not cluster centres);
 - :func:`pivoted_cholesky_inducing`: the greedy pivoted Cholesky of ``K(X, X)`` (Harbrecht,
   Peters & Schneider 2012; Fine & Scheinberg 2001): each step takes the input with the largest
   remaining conditional variance ``diag(K - Q)``, ``Q`` the Nystroem approximation on the inputs
@@ -44,19 +45,53 @@ def kmeans_plusplus_inducing(X: np.ndarray, m: int, random_state: RNGLike = 0) -
     ndarray of shape (m,), int
         Distinct row indices of ``X``, in the order chosen.
     """
-    from sklearn.cluster import kmeans_plusplus
-
     X = np.asarray(X, dtype=float)
     n = X.shape[0]
     if m == n:
         return np.arange(n)
     rng = as_generator(random_state)
-    _, idx = kmeans_plusplus(X, n_clusters=m, random_state=int(rng.integers(2**31)))
-    idx = np.asarray(idx, dtype=int)
+    idx = _greedy_kmeans_plusplus(X, m, np.random.RandomState(int(rng.integers(2**31))))
     if np.unique(idx).size < m:  # duplicated rows can be drawn twice: fill with unused rows
         seen = list(dict.fromkeys(idx.tolist()))
         rest = np.setdiff1d(np.arange(n), seen)
         idx = np.array(seen + rng.permutation(rest)[: m - len(seen)].tolist(), dtype=int)
+    return idx
+
+
+def _greedy_kmeans_plusplus(X: np.ndarray, m: int, rs: np.random.RandomState) -> np.ndarray:
+    """Greedy k-means++ seeding (Arthur & Vassilvitskii 2007; ``2 + log m`` local trials per
+    centre), step for step scikit-learn's ``_kmeans_plusplus`` with unit sample weights and
+    the same draws from ``rs``, so the indices are the ones
+    ``sklearn.cluster.kmeans_plusplus(X, m, random_state=seed)`` returns; without its
+    per-step argument checks, which cost most of its time for a few hundred centres.
+    """
+    n = X.shape[0]
+    trials = 2 + int(np.log(m))
+    w = np.ones(n)
+    xsq = np.einsum("ij,ij->i", X, X)
+    idx = np.full(m, -1, dtype=int)
+    idx[0] = rs.choice(n, p=w / w.sum())
+
+    def sq_dist(rows: np.ndarray) -> np.ndarray:  # ||X[rows] - X||^2 as scikit-learn forms it
+        Xc = X[rows]
+        D = -2.0 * (Xc @ X.T)
+        D += np.einsum("ij,ij->i", Xc, Xc)[:, None]
+        D += xsq[None, :]
+        return np.maximum(D, 0.0, out=D)
+
+    closest = sq_dist(idx[:1])  # [1, n]
+    pot = closest @ w
+    for c in range(1, m):
+        rand = rs.uniform(size=trials) * pot
+        cand = np.searchsorted(np.cumsum(w * closest), rand)
+        np.clip(cand, None, closest.size - 1, out=cand)
+        D = sq_dist(cand)  # [trials, n]
+        np.minimum(closest, D, out=D)
+        cand_pot = D @ w.reshape(-1, 1)
+        best = int(np.argmin(cand_pot))
+        pot = cand_pot[best]
+        closest = D[best]
+        idx[c] = cand[best]
     return idx
 
 

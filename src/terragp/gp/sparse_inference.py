@@ -137,8 +137,8 @@ def _syrk_A(V: np.ndarray, r: np.ndarray) -> np.ndarray:
     A = np.zeros((m, m), order="F")
     step = max(1024, (1 << 22) // max(m, 1))  # column blocks: O(M * step) temporaries
     for i in range(0, n, step):
-        Vs = V[:, i:i + step] * sr[None, i:i + step]
-        A = dsyrk(1.0, Vs, beta=1.0, c=A, lower=1, overwrite_c=1)  # lower of Vs Vs^T
+        Vs = V[:, i:i + step] * sr[None, i:i + step]  # C-ordered: Vs^T is Fortran, no copy
+        A = dsyrk(1.0, Vs.T, beta=1.0, c=A, lower=1, trans=1, overwrite_c=1)  # lower Vs Vs^T
     A = np.tril(A) + np.tril(A, -1).T
     A[np.diag_indices(A.shape[0])] += 1.0
     return A
