@@ -60,7 +60,7 @@ def test_value_and_gradient_terms_are_the_derivatives(rng, kernel):
         base = K if t.matrix is None else (K * t.matrix() if t.is_factor else t.matrix())
         got.append(t.scale * base)
     assert len(got) == len(dKs) == kernel.n_dims
-    for g, dK in zip(got, dKs):
+    for g, dK in zip(got, dKs, strict=True):
         np.testing.assert_allclose(g, dK, rtol=1e-11, atol=1e-12)
 
 

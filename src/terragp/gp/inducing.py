@@ -69,28 +69,34 @@ def _greedy_kmeans_plusplus(X: np.ndarray, m: int, rs: np.random.RandomState) ->
     trials = 2 + int(np.log(m))
     w = np.ones(n)
     xsq = np.einsum("ij,ij->i", X, X)
+    Xt = np.ascontiguousarray(X.T)  # [d, n]
     idx = np.full(m, -1, dtype=int)
     idx[0] = rs.choice(n, p=w / w.sum())
+    D = np.empty((trials, n))  # reused every step: no allocation (and page faults) per step
 
-    def sq_dist(rows: np.ndarray) -> np.ndarray:  # ||X[rows] - X||^2 as scikit-learn forms it
+    def sq_dist(rows: np.ndarray, out: np.ndarray) -> np.ndarray:
+        # ||X[rows] - X||^2 as scikit-learn forms it: -2 X_c X^T + |x_c|^2 + |x|^2, >= 0
         Xc = X[rows]
-        D = -2.0 * (Xc @ X.T)
-        D += np.einsum("ij,ij->i", Xc, Xc)[:, None]
-        D += xsq[None, :]
-        return np.maximum(D, 0.0, out=D)
+        np.matmul(Xc, Xt, out=out)
+        out *= -2.0
+        out += np.einsum("ij,ij->i", Xc, Xc)[:, None]
+        out += xsq[None, :]
+        return np.maximum(out, 0.0, out=out)
 
-    closest = sq_dist(idx[:1])  # [1, n]
-    pot = closest @ w
+    closest = sq_dist(idx[:1], np.empty((1, n)))[0].copy()  # [n]
+    pot = float(closest @ w)
+    cum = np.empty(n)
     for c in range(1, m):
         rand = rs.uniform(size=trials) * pot
-        cand = np.searchsorted(np.cumsum(w * closest), rand)
-        np.clip(cand, None, closest.size - 1, out=cand)
-        D = sq_dist(cand)  # [trials, n]
-        np.minimum(closest, D, out=D)
-        cand_pot = D @ w.reshape(-1, 1)
+        np.cumsum(w * closest, out=cum)
+        cand = np.searchsorted(cum, rand)
+        np.clip(cand, None, n - 1, out=cand)
+        sq_dist(cand, D)  # [trials, n]
+        np.minimum(closest[None, :], D, out=D)
+        cand_pot = D @ w
         best = int(np.argmin(cand_pot))
-        pot = cand_pot[best]
-        closest = D[best]
+        pot = float(cand_pot[best])
+        closest[:] = D[best]
         idx[c] = cand[best]
     return idx
 

@@ -211,7 +211,7 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
         The factor ``L_A`` of a nearby posterior (an incremental update's previous fit): the
         Newton steps then solve ``A x = v`` by conjugate gradients preconditioned with it, O(N M)
         per iteration, instead of forming and factorising ``A`` (O(N M^2)). Without it the
-        same happens once a step has moved the latent by less than 0.1 (the last factor is the
+        same happens once a step has moved the latent by less than 0.25 (the last factor is the
         preconditioner). The mode is the same fixed point either way, and the posterior is
         factorised once at it.
     """
@@ -261,7 +261,7 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
 
 
 #: Newton steps whose previous step moved the latent by less than this solve with CG.
-_CG_AFTER_DF = 0.1
+_CG_AFTER_DF = 0.25
 #: CG iterations before a step factorises ``A`` after all (about the cost of one ``dsyrk``).
 _CG_MAX_ITER = 30
 
