@@ -219,10 +219,12 @@ def cho_inverse(L: np.ndarray, *, overwrite: bool = False, mirror: bool = True) 
     overwrite : bool
         Let LAPACK overwrite ``L`` when it is Fortran-ordered (``L`` is garbage afterwards).
     mirror : bool
-        ``False``: return only the lower triangle, the strict upper one zero (``dpotri`` leaves
-        the input's strict upper triangle, which is zeroed here when it is not already); the
-        symmetric inverse is then read by :func:`sym_matvec`, :func:`sym_lower_inner` and
-        :func:`sym_lower_rowsums` without the mirroring pass.
+        ``False``: return only the lower triangle, the strict upper one zero. ``dpotri``
+        leaves the input's strict upper triangle as it was, so ``L`` must have a zero strict
+        upper triangle, as every factor of :func:`cholesky` has (a first row that is not zero
+        is caught and the triangle zeroed). The symmetric inverse is then read by
+        :func:`sym_matvec`, :func:`sym_lower_inner` and :func:`sym_lower_rowsums` without
+        the mirroring pass.
 
     Returns
     -------
