@@ -137,8 +137,8 @@ def _syrk_A(V: np.ndarray, r: np.ndarray) -> np.ndarray:
     A = np.zeros((m, m), order="F")
     step = max(1024, (1 << 22) // max(m, 1))  # column blocks: O(M * step) temporaries
     for i in range(0, n, step):
-        Vs = V[:, i:i + step] * sr[None, i:i + step]
-        A = dsyrk(1.0, Vs, beta=1.0, c=A, lower=1, overwrite_c=1)  # lower of Vs Vs^T
+        Vs = V[:, i:i + step] * sr[None, i:i + step]  # C-ordered: Vs^T is Fortran, no copy
+        A = dsyrk(1.0, Vs.T, beta=1.0, c=A, lower=1, trans=1, overwrite_c=1)  # lower Vs Vs^T
     A = np.tril(A) + np.tril(A, -1).T
     A[np.diag_indices(A.shape[0])] += 1.0
     return A
@@ -211,7 +211,7 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
         The factor ``L_A`` of a nearby posterior (an incremental update's previous fit): the
         Newton steps then solve ``A x = v`` by conjugate gradients preconditioned with it, O(N M)
         per iteration, instead of forming and factorising ``A`` (O(N M^2)). Without it the
-        same happens once a step has moved the latent by less than 0.1 (the last factor is the
+        same happens once a step has moved the latent by less than 0.25 (the last factor is the
         preconditioner). The mode is the same fixed point either way, and the posterior is
         factorised once at it.
     """
@@ -261,7 +261,7 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
 
 
 #: Newton steps whose previous step moved the latent by less than this solve with CG.
-_CG_AFTER_DF = 0.1
+_CG_AFTER_DF = 0.25
 #: CG iterations before a step factorises ``A`` after all (about the cost of one ``dsyrk``).
 _CG_MAX_ITER = 30
 
