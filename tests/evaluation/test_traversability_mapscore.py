@@ -3,6 +3,7 @@ and a recommendation that never reads the ground truth."""
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -236,3 +237,50 @@ def test_map_caption_states_the_heading_rule():
     assert "every 45 deg" in _heading_rule(every)
     one = TraversabilityMap(x, x, P[0], P[0], np.pi / 2)
     assert _heading_rule(one).startswith("one heading per cell, 90 deg")
+
+
+def test_recommendation_judges_the_worst_heading_when_turned_patches_were_predicted():
+    rng = np.random.default_rng(3)
+    y = (rng.random(400) < 0.3).astype(int)
+    p_good = np.where(y == 1, 0.8, 0.1)  # both score the same at the labelled heading
+    steady = np.stack([p_good, p_good, p_good])  # the same at every heading
+    swinging = np.stack([p_good, np.where(y == 0, 0.9, 0.8), p_good])  # unsafe when turned
+    swinging[1, :5] = np.nan  # a turned patch that was incomplete is left out
+    per = {"a_robust": {"y": y, "p": p_good, "p_headings": swinging},
+           "b_robust": {"y": y, "p": p_good, "p_headings": steady}}
+    best, scores = recommend_method(per, {"a_robust": 0.1, "b_robust": 0.1})
+    assert best == "b_robust"
+    assert scores["a_robust"]["worst_heading"] and scores["b_robust"]["worst_heading"]
+    own = scores["a_robust"]["validation_label_log_loss_own_heading"]
+    assert own == pytest.approx(scores["b_robust"]["validation_label_log_loss_own_heading"])
+    assert scores["b_robust"]["validation_label_log_loss"] == pytest.approx(own)
+    assert scores["a_robust"]["validation_label_log_loss"] > own + 0.5
+    # without turned predictions the two tie and the name breaks the tie
+    plain = {m: {"y": r["y"], "p": r["p"]} for m, r in per.items()}
+    assert recommend_method(plain, {"a_robust": 0.1, "b_robust": 0.1})[0] == "a_robust"
+    with pytest.raises(InputError, match="p_headings has shape"):
+        recommend_method({"a_robust": {"y": y, "p": p_good, "p_headings": steady[:, :10]}})
+
+
+def test_protocol_predicts_the_turned_test_patches_with_the_folds_models():
+    ps = _synthetic()
+    rng = np.random.default_rng(1)
+    turned = np.stack([ps.heights, ps.heights[:, ::-1], ps.heights + rng.normal(0, 0.01,
+                                                                               ps.heights.shape)])
+    turned[1, :3] = np.nan  # incomplete when turned
+    ps2 = PatchSet(**{**ps.__dict__, "heights_at_headings": turned})
+    cfg = dataclasses.replace(CFG, methods=("gpc_height_robust", "svm_gestalt"))
+    cv = cross_validate(ps2, cfg, random_state=0, show_progress=False)
+    for m in cfg.methods:
+        r = cv["per_method"][m]
+        ph = r["p_headings"]
+        assert ph.shape == (3, len(ps))
+        np.testing.assert_allclose(ph[0], r["p"], atol=1e-12)  # heading 0 is the patch itself
+        idx = np.concatenate([np.asarray(f) for f in cv["folds"]])
+        assert np.all(np.isnan(ph[1][np.isin(idx, [0, 1, 2])]))
+        assert np.all(np.isfinite(ph[1][~np.isin(idx, [0, 1, 2])]))
+    # a set without turned patches gives none, and the same p
+    cv1 = cross_validate(ps, cfg, random_state=0, show_progress=False)
+    assert "p_headings" not in cv1["per_method"]["svm_gestalt"]
+    np.testing.assert_allclose(cv1["per_method"]["svm_gestalt"]["p"],
+                               cv["per_method"]["svm_gestalt"]["p"])

@@ -26,6 +26,7 @@ from terragp.terrain import (
     load_demonstration,
     save_demonstration,
 )
+from terragp.terrain.patches import half_turn
 
 
 def _grid_cloud(fn, lo=-3.0, hi=3.0, step=0.04):
@@ -219,3 +220,25 @@ def test_patches_are_invariant_to_a_rigid_motion_of_cloud_and_pose(dx, dy, dz, t
     if ok:
         np.testing.assert_allclose(h1, h0, atol=1e-9)
     assert np.abs(c0 - c1).sum() <= 4
+
+
+def test_patch_set_at_every_heading(tiny_log):
+    ps = build_patch_set(tiny_log, show_progress=False)
+    ps4 = build_patch_set(tiny_log, show_progress=False, n_headings=4)
+    assert ps.heights_at_headings is None and ps.features_at_headings("gestalt") is None
+    np.testing.assert_array_equal(ps4.heights, ps.heights)  # the same patches kept
+    H = ps4.heights_at_headings
+    assert H.shape == (4, len(ps), 25)
+    np.testing.assert_array_equal(H[0], ps.heights)
+    # heading k is the patch of the pose turned by k pi/2: the half turn is the reversed patch
+    both = np.all(np.isfinite(H[2]), axis=1)
+    assert both.mean() > 0.9
+    assert np.median(np.abs(H[2][both] - half_turn(ps.heights[both]))) < 1e-9
+    assert np.median(np.abs(H[1][both] - ps.heights[both])) > 1e-4  # a quarter turn differs
+    G = ps4.features_at_headings("gestalt")
+    np.testing.assert_allclose(G[0], ps.gestalt)
+    assert np.all(np.isnan(G[1][~np.all(np.isfinite(H[1]), axis=1)]))
+    with pytest.raises(InputError, match="n_headings"):
+        build_patch_set(tiny_log, show_progress=False, n_headings=0)
+    with pytest.raises(InputError, match="representation"):
+        ps4.features_at_headings("colour")

@@ -56,7 +56,8 @@ FRAMES = ("odom", "rigid", "world")
 RECOMMEND_CRITERION = ("among the methods whose likelihood knows labels can be wrong (the "
                        "*_robust GPCs; all methods when none was run), the lowest pooled "
                        "out-of-fold log loss of the method's own probability of the label "
-                       "(epsilon/2 + (1 - epsilon) p) against the demonstration labels; the "
+                       "(epsilon/2 + (1 - epsilon) p, p at the patch's worst heading of the "
+                       "map's, as the map shows it) against the demonstration labels; the "
                        "ground truth is never read")
 
 
@@ -340,12 +341,22 @@ def recommend_method(per_method: dict, epsilon: dict[str, float] | None = None
     noise-aware method (``epsilon`` its label-noise share), ``q = p`` otherwise. The ground truth
     is never read.
 
+    The map shows each cell's *worst* heading, so when the protocol also predicted every test
+    patch turned to the map's headings (``p_headings``), ``p`` is that worst heading's
+    probability, as the map would show the patch. This judges a method as the map uses it: a
+    method whose prediction swings with the heading inflates the worst one, and the map shows
+    every such swing as a hazard. It assumes what the map's ground truth assumes of a driven
+    pose: terrain driven over is safe at every heading (a pose ahead of a press is untraversable
+    at its own heading, so at its worst one too). ``validation_label_log_loss_own_heading`` is
+    the criterion at the labelled heading alone.
+
     Parameters
     ----------
     per_method : dict
         :func:`terragp.evaluation.traversability_protocol.cross_validate`'s ``per_method``:
         each method's pooled test-fold labels ``y`` and predictions ``p`` (demonstration labels
-        only).
+        only), and optionally ``p_headings`` (K, N), the same patches at K headings (NaN where
+        a turned patch is incomplete; those headings are left out of the worst).
     epsilon : dict, optional
         ``method -> epsilon`` of the noise-aware methods (default
         :data:`terragp.terrain.classifiers.DEFAULT_ROBUST_EPSILON` for every ``*_robust``).
@@ -355,7 +366,9 @@ def recommend_method(per_method: dict, epsilon: dict[str, float] | None = None
     method : str
     scores : dict
         ``method -> {"validation_log_loss", "validation_label_log_loss", "validation_roc_auc",
-        "candidate"}`` (pooled test folds; ``validation_label_log_loss`` is the criterion).
+        "candidate", "worst_heading"}`` (pooled test folds; ``validation_label_log_loss`` is the
+        criterion, of the worst heading when ``worst_heading``; then also
+        ``validation_label_log_loss_own_heading``).
     """
     if not per_method:
         raise InputError("no method to recommend from")
@@ -366,10 +379,23 @@ def recommend_method(per_method: dict, epsilon: dict[str, float] | None = None
     for m, r in per_method.items():
         y, p = np.asarray(r["y"]), np.asarray(r["p"], dtype=float)
         auc = float(roc_auc_score(y, p)) if 0 < y.sum() < y.size else float("nan")
-        q = eps[m] / 2.0 + (1.0 - eps[m]) * p if m in eps else p
-        scores[m] = {"validation_log_loss": _binary_log_loss(y, p),
-                     "validation_label_log_loss": _binary_log_loss(y, q),
-                     "validation_roc_auc": auc, "candidate": m in candidates}
+
+        def label_q(p: np.ndarray, m: str = m) -> np.ndarray:
+            return eps[m] / 2.0 + (1.0 - eps[m]) * p if m in eps else p
+
+        s = {"validation_log_loss": _binary_log_loss(y, p),
+             "validation_label_log_loss": _binary_log_loss(y, label_q(p)),
+             "validation_roc_auc": auc, "candidate": m in candidates, "worst_heading": False}
+        ph = r.get("p_headings")
+        if ph is not None:
+            ph = np.asarray(ph, dtype=float)
+            if ph.ndim != 2 or ph.shape[1] != p.size:
+                raise InputError(f"{m}: p_headings has shape {ph.shape}; expected (K, {p.size})")
+            worst = np.fmax(p, np.nanmax(np.where(np.isfinite(ph), ph, -np.inf), axis=0))
+            s["validation_label_log_loss_own_heading"] = s["validation_label_log_loss"]
+            s["validation_label_log_loss"] = _binary_log_loss(y, label_q(worst))
+            s["worst_heading"] = True
+        scores[m] = s
     best = min(candidates, key=lambda m: (scores[m]["validation_label_log_loss"], m))
     return best, scores
 

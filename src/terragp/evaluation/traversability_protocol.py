@@ -101,6 +101,10 @@ class ExperimentConfig(SelectionConfig):
         same prior with this many inducing inputs (``params["n_inducing"]``; None: exact).
     blas_threads : int or None
         BLAS threads during the fits (None: the library default).
+    validation_headings : int
+        The reproduction cuts every labelled patch at this many headings too (the map's rule)
+        and the protocol predicts them out of fold, so that the recommendation judges a method
+        by the worst heading, as the map shows it (1: the labelled heading only).
     """
 
     n_folds: int = 10
@@ -114,6 +118,7 @@ class ExperimentConfig(SelectionConfig):
     map_max_train: int | None = None
     map_n_inducing: int | None = 1000
     blas_threads: int | None = 1
+    validation_headings: int = 8
 
     def __post_init__(self) -> None:
         for m in self.methods:
@@ -172,13 +177,20 @@ def cross_validate(ps: PatchSet, cfg: ExperimentConfig | None = None, random_sta
         return _cross_validate(ps, cfg, int(random_state), show_progress, run)
 
 
-class _MethodResult(TypedDict):
-    """One method's cross-validation record: per-fold summaries and the pooled test fold."""
+class _MethodResult(TypedDict, total=False):
+    """One method's cross-validation record: per-fold summaries and the pooled test fold
+    (``p_headings``, (K, N): the same test patches turned to every heading, when the patch
+    set has them)."""
 
     folds: list[dict]
     y: np.ndarray
     p: np.ndarray
     fold_id: np.ndarray
+    p_headings: np.ndarray
+
+
+#: Suffix of a representation's key in the tasks' shared features for its turned patches.
+_TURNED = "@headings"
 
 
 class _Fold(NamedTuple):
@@ -217,7 +229,12 @@ def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progres
     y = ps.y
     folds, plan = _plan(y, cfg, seed)
     K = cfg.n_folds
-    feats = {rep: ps.features(rep) for rep in sorted({REPRESENTATION[m] for m in cfg.methods})}
+    reps = sorted({REPRESENTATION[m] for m in cfg.methods})
+    feats = {rep: ps.features(rep) for rep in reps}
+    for rep in reps:  # the patches turned to every heading, when the set has them
+        turned = ps.features_at_headings(rep)
+        if turned is not None:
+            feats[f"{rep}{_TURNED}"] = turned
     gt = ps.gt_untraversable
     # 1. the grid search: every method's folds x grid points, one task per grid point
     chosen: dict[tuple[int, str], tuple[dict, float, float]] = {}
@@ -254,7 +271,7 @@ def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progres
     res_m: dict[str, _MethodResult] = {
         m: {"folds": [], "y": np.zeros(0, int), "p": np.zeros(0), "fold_id": np.zeros(0, int)}
         for m in cfg.methods}
-    for (i, m), (p, fitted, train_s, predict_s) in zip(keys, fits, strict=True):
+    for (i, m), (p, p_turned, fitted, train_s, predict_s) in zip(keys, fits, strict=True):
         test = plan[i].test
         params, val_auc, select_s = chosen[(i, m)]
         summ = classification_summary(y[test], p)
@@ -269,6 +286,9 @@ def _cross_validate(ps: PatchSet, cfg: ExperimentConfig, seed: int, show_progres
         r["y"] = np.concatenate([r["y"], y[test]])
         r["p"] = np.concatenate([r["p"], p])
         r["fold_id"] = np.concatenate([r["fold_id"], np.full(test.size, i)])
+        if p_turned is not None:
+            r["p_headings"] = (p_turned if "p_headings" not in r
+                               else np.concatenate([r["p_headings"], p_turned], axis=1))
     lml: dict = {m: [] for m in cfg.methods if m.startswith("gpc")}
     for (i, m, guard), row in zip(lml_keys, lml_rows, strict=True):
         params, val_auc, select_s = chosen[(i, m)]
@@ -286,16 +306,27 @@ def _features(m: str, feats: dict) -> np.ndarray:
 
 
 def _fit_and_test(m: str, params: dict, fit_idx: np.ndarray, test: np.ndarray, seed: int, *,
-                  y: np.ndarray, **feats: np.ndarray) -> tuple[np.ndarray, dict, float, float]:
-    """Task: one fold's final model of method ``m``; its test probabilities, fitted parameters
-    and the fit's and the prediction's seconds."""
+                  y: np.ndarray, **feats: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray | None, dict, float, float]:
+    """Task: one fold's final model of method ``m``; its test probabilities, those of the test
+    patches turned to every heading (``(K, n_test)``, NaN where a turned patch is incomplete;
+    None without turned patches), fitted parameters and the fit's and the prediction's
+    seconds."""
     X = _features(m, feats)
     t0 = time.perf_counter()
     clf = TraversabilityClassifier(m, params, random_state=seed).fit(X[fit_idx], y[fit_idx])
     train_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     p = clf.predict_proba(X[test])
-    return p, clf.fitted_params_, train_s, time.perf_counter() - t0
+    predict_s = time.perf_counter() - t0
+    turned = feats.get(f"{REPRESENTATION[m]}{_TURNED}")
+    p_turned = None
+    if turned is not None:
+        T = turned[:, test]
+        p_turned = np.full(T.shape[:2], np.nan)
+        ok = np.all(np.isfinite(T), axis=2)
+        p_turned[ok] = clf.predict_proba(T[ok])
+    return p, p_turned, clf.fitted_params_, train_s, predict_s
 
 
 def _lml_task(m: str, fold: _Fold, cfg: ExperimentConfig, seed: int, guard: bool, *,

@@ -220,7 +220,7 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
         log = simulate_demonstration(random_state=seed, quick=quick)
     with stage("patches", timings):
         arena = arena_from_log(log)  # the simulator's ground truth, to score against
-        ps = build_patch_set(log, arena=arena)
+        ps = build_patch_set(log, arena=arena, n_headings=config.validation_headings)
     with stage("cross_validation", timings):
         cv = cross_validate(ps, config, random_state=seed, scheduler=scheduler)
     agg = summarize_folds(cv)
@@ -284,7 +284,8 @@ def _save_validation_predictions(path: Path, cv: dict, ps: PatchSet) -> None:
     """The protocol's out-of-fold predictions, for a user to check a recommendation:
     ``patch_index`` (into the patch set, test folds in order), ``fold``, ``y`` (the
     demonstration labels), ``gt_untraversable`` (-1 where unknown), ``ahead_m``, ``source``
-    and ``p_<method>`` (each patch predicted once by a model that did not see it)."""
+    and ``p_<method>`` (each patch predicted once by a model that did not see it), with
+    ``p_headings_<method>`` (K, N) the same patches turned to the map's K headings."""
     idx = np.concatenate([np.asarray(f, dtype=np.int64) for f in cv["folds"]])
     arrays: dict[str, Any] = {
         "patch_index": idx, "y": ps.y[idx], "gt_untraversable": ps.gt_untraversable[idx],
@@ -292,6 +293,8 @@ def _save_validation_predictions(path: Path, cv: dict, ps: PatchSet) -> None:
     for m, r in cv["per_method"].items():
         if np.array_equal(np.asarray(r["y"]), ps.y[idx]):
             arrays[f"p_{m}"] = np.asarray(r["p"], dtype=float)
+            if "p_headings" in r:  # (K, N): the same patches turned to the map's headings
+                arrays[f"p_headings_{m}"] = np.asarray(r["p_headings"], dtype=float)
             arrays["fold"] = np.asarray(r["fold_id"], dtype=np.int64)
     with atomic_write(path) as tmp, open(tmp, "wb") as fh:
         np.savez_compressed(fh, **arrays)

@@ -209,6 +209,11 @@ class PatchSet:
         Candidate poses and why patches were dropped.
     meta : dict
         Timing (``frames_per_s``), skipped presses, source of the log.
+    heights_at_headings : ndarray of shape (K, N, n*n) or None
+        Each patch cut at ``K`` headings, ``k = 0`` its own (``heights``) and every ``2 pi / K``
+        after it; NaN rows where a turned patch is incomplete
+        (``build_patch_set(n_headings=K)``). Not written by :meth:`save`: it is rebuilt from
+        the log when needed.
     """
 
     heights: np.ndarray
@@ -225,6 +230,7 @@ class PatchSet:
     config: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
+    heights_at_headings: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.untraversable.size)
@@ -242,6 +248,23 @@ class PatchSet:
             return self.gestalt
         raise InputError(f"unknown representation {representation!r}; expected 'height' or "
                          "'gestalt'")
+
+    def features_at_headings(self, representation: str) -> np.ndarray | None:
+        """:meth:`features` of every patch at each of ``K`` headings, ``(K, N, d)`` (NaN rows
+        where a turned patch is incomplete), or None when the set was built at one heading."""
+        H = self.heights_at_headings
+        if H is None:
+            return None
+        if representation == "height":
+            return H
+        self.features(representation)  # the same error for an unknown representation
+        cell = float(self.config.get("patch", {}).get("cell_size_m", PatchConfig().cell_size_m))
+        G = np.full(H.shape[:2] + (3,), np.nan)
+        for k in range(H.shape[0]):
+            ok = np.all(np.isfinite(H[k]), axis=1)
+            if ok.any():
+                G[k, ok] = gestalt_features(H[k, ok], cell)
+        return G
 
     _ARRAYS = ("heights", "gestalt", "untraversable", "stamp_ns", "position", "yaw", "source",
                "press_index", "ahead_m", "n_points", "gt_untraversable")
@@ -343,7 +366,7 @@ def _ground_truth(log: DemonstrationLog, lab: LabelledPoses, keep: np.ndarray,
 
 def build_patch_set(log: DemonstrationLog, patch_config: PatchConfig | None = None,
                     label_config: LabelConfig | None = None, arena: GroundTruth | None = None,
-                    show_progress: bool = True) -> PatchSet:
+                    show_progress: bool = True, n_headings: int = 1) -> PatchSet:
     """Labelled cell-height and GESTALT patches of a demonstration log.
 
     Parameters
@@ -358,6 +381,10 @@ def build_patch_set(log: DemonstrationLog, patch_config: PatchConfig | None = No
         (``gt_untraversable``); without it the ground truth is unknown (-1), as for a real log.
         The caller that scores against the simulator passes it; it is never guessed here.
     show_progress : bool
+    n_headings : int
+        With ``K > 1``, each kept pose's patch is also cut at ``K`` headings, its own and every
+        ``2 pi / K`` after it, from the same clouds (``PatchSet.heights_at_headings``; the map's
+        rule, so that a method can be judged on labelled patches as the map uses it).
 
     Returns
     -------
@@ -374,6 +401,10 @@ def build_patch_set(log: DemonstrationLog, patch_config: PatchConfig | None = No
     """
     pcfg = patch_config or PatchConfig()
     lcfg = label_config or LabelConfig()
+    if isinstance(n_headings, bool) or not isinstance(n_headings, (int, np.integer)) \
+            or n_headings < 1:
+        raise InputError(f"n_headings={n_headings!r} must be an integer >= 1")
+    offsets = 2.0 * np.pi * np.arange(int(n_headings)) / int(n_headings)
     pts, f_stamps, n_empty = _frame_points(log)
     if not pts:
         raise InputError(f"all {len(log.clouds)} clouds of the log are empty or all NaN; nothing "
@@ -385,7 +416,7 @@ def build_patch_set(log: DemonstrationLog, patch_config: PatchConfig | None = No
     lab = label_demonstration(log.odometry, log.button_stamps_ns, lcfg)
     nn = pcfg.n_cells**2
     P = len(lab)
-    heights = np.full((P, nn), np.nan)
+    heights = np.full((P, offsets.size, nn), np.nan)  # at the pose's heading, then the others
     cnts = np.zeros((P, nn), dtype=np.int64)
     no_cloud = lab.stamp_ns < f_stamps[0]
     # frame k serves the poses stamped in [stamp_k, stamp_k+1)
@@ -418,11 +449,12 @@ def build_patch_set(log: DemonstrationLog, patch_config: PatchConfig | None = No
                 parts.append(Gf[m])
             local = np.concatenate(parts, axis=0) if parts else np.zeros((0, 3))
             if local.shape[0]:
-                h, c = extract_patches(local, lab.position[a:b], lab.yaw[a:b], pcfg)
-                heights[a:b], cnts[a:b] = h, c
+                h, c = _extract(local, lab.position[a:b],
+                                lab.yaw[a:b, None] + offsets[None, :], pcfg)
+                heights[a:b], cnts[a:b] = h, c[:, 0]
     dt_loop = time.perf_counter() - t0
     total = cnts.sum(axis=1)
-    complete = np.all(np.isfinite(heights), axis=1)
+    complete = np.all(np.isfinite(heights[:, 0]), axis=1)
     keep = complete & ~no_cloud
     counts = {
         "candidate_poses": int(P),
@@ -440,7 +472,7 @@ def build_patch_set(log: DemonstrationLog, patch_config: PatchConfig | None = No
     skipped_idx = {d["index"] for d in lab.skipped_presses}
     no_patch = [i for i, c in enumerate(kept_per_press) if c == 0 and i not in skipped_idx]
     idx = np.flatnonzero(keep)
-    H = heights[idx]
+    H = heights[idx, 0]
     meta = {
         "frames_per_s": float(len(pts) / dt_loop) if dt_loop > 0 else float("inf"),
         "extraction_s": float(dt_loop),
@@ -465,4 +497,5 @@ def build_patch_set(log: DemonstrationLog, patch_config: PatchConfig | None = No
         config={"patch": pcfg.to_dict(), "label": lcfg.to_dict()},
         counts=counts,
         meta=meta,
+        heights_at_headings=np.moveaxis(heights[idx], 1, 0) if offsets.size > 1 else None,
     )
