@@ -38,6 +38,7 @@ _SUBCOMMAND_MODULES = [
     "terragp.cli.traversability",
     "terragp.cli.motion",
     "terragp.cli.bag",
+    "terragp.cli.node",
     "terragp.cli.config",
 ]
 

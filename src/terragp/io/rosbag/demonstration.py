@@ -47,7 +47,8 @@ from terragp.io.rosbag.writer import (
 )
 from terragp.logs import DemonstrationLog, PointCloudFrame, PoseSeries
 
-__all__ = ["read_demonstration_log", "clouds_in_base_frame", "write_demonstration_log"]
+__all__ = ["read_demonstration_log", "clouds_in_base_frame", "demonstration_from_collectors",
+           "write_demonstration_log"]
 
 _JOY_BUTTONS_MIN = 11  # an Xbox-style pad
 _JOY_RELEASE_NS = 100_000_000  # the button is released 0.1 s after each press
@@ -143,6 +144,22 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
         counts = iterate_messages(reader, path, handlers, conns)
         recorded = recorded_meta(reader, path)
 
+    return demonstration_from_collectors(path, cfg, clouds, odom, tf, joy, imu, counts,
+                                         gt if gt_topic is not None else None, gt_topic,
+                                         recorded)
+
+
+def demonstration_from_collectors(path: Path, cfg: Config, clouds: CloudCollector,
+                                  odom: PoseCollector, tf: TfBuffer, joy: JoyCollector,
+                                  imu: ImuCollector, counts: dict[str, int],
+                                  gt: PoseCollector | None = None, gt_topic: str | None = None,
+                                  recorded: dict[str, Any] | None = None) -> DemonstrationLog:
+    """The :class:`~terragp.logs.DemonstrationLog` of messages already collected: what
+    :func:`read_demonstration_log` does once a bag is read, and what the live node
+    (:mod:`terragp.ros2`) does with the messages it received (``path`` then names the source in
+    the errors). The checks, the pose source and the extrinsic are those of
+    :func:`read_demonstration_log`; ``counts`` holds the messages per topic."""
+    tp = cfg.topics
     frames = _checked_clouds(clouds, path, cfg)
     cloud_frame = frames[0].frame_id
     if tp.odometry is not None:
@@ -156,9 +173,9 @@ def read_demonstration_log(bag: str | Path, config: Config | None = None) -> Dem
     buttons = (joy.rising_edges(path, tp.joy, counts.get(tp.joy, 0)) if tp.joy is not None
                else np.zeros(0, dtype=np.int64))
     imu_series, imu_info = (imu.series(path, tp.imu) if tp.imu is not None else (None, {}))
-    ground_truth = gt.series(path, gt_topic) if gt_topic is not None else None
+    ground_truth = gt.series(path, gt_topic) if gt is not None and gt_topic else None
 
-    meta = merge_meta(recorded, {
+    meta = merge_meta(recorded or {}, {
         "source": str(path),
         "flavour": flavour_of(path),
         "topics": {"clouds": tp.clouds, "odometry": tp.odometry, "joy": tp.joy, "imu": tp.imu,

@@ -1,0 +1,1 @@
+"""What a user without the ``ros2`` extra sees (runs whether or not rclpy is installed)."""
