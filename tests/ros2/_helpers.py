@@ -18,6 +18,8 @@ class Listener:
     """Subscribes (in its own rclpy context) to the node's outputs and keeps every message."""
 
     def __init__(self) -> None:
+        import rclpy
+
         from terragp.ros2._runtime import (
             map_qos,
             message_class,
@@ -31,8 +33,6 @@ class Listener:
             MAP_TOPIC,
             STATUS_TOPIC,
         )
-
-        import rclpy
 
         self._cm = node_context()
         ctx = self._cm.__enter__()

@@ -19,11 +19,11 @@ import pytest
 pytest.importorskip("rclpy", reason='rclpy is not installed (pip install "terragp[ros2]")')
 pytest.importorskip("rosbags", reason='rosbags is not installed (pip install "terragp[ros2]")')
 
-from terragp.cli import main as cli_main  # noqa: E402
-from terragp.sim.arena import ArenaConfig  # noqa: E402
-from terragp.sim.arena_bag import simulate_demonstration_bag  # noqa: E402
-from terragp.sim.arena_drive import DemonstrationConfig  # noqa: E402
-from terragp.terrain.from_bag import train_traversability_from_bag  # noqa: E402
+from terragp.cli import main as cli_main
+from terragp.sim.arena import ArenaConfig
+from terragp.sim.arena_bag import simulate_demonstration_bag
+from terragp.sim.arena_drive import DemonstrationConfig
+from terragp.terrain.from_bag import train_traversability_from_bag
 
 _spec = importlib.util.spec_from_file_location("_terragp_ros2_helpers",
                                                Path(__file__).with_name("_helpers.py"))

@@ -47,9 +47,9 @@ class Ros2NotInstalledError(TerragpError, ImportError):
 def require_rclpy() -> Any:
     """``rclpy``, imported; :class:`Ros2NotInstalledError` if it (or its RMW) is missing."""
     try:
-        import rclpy  # noqa: F401
-        import rclpy.executors  # noqa: F401
-        import rclpy.qos  # noqa: F401
+        import rclpy
+        import rclpy.executors
+        import rclpy.qos
     except ImportError as err:
         raise Ros2NotInstalledError(
             f"the ROS 2 nodes need rclpy and the message wheels ({err}); install them with "

@@ -400,8 +400,11 @@ class _Learner:
 
     def training_set(self) -> tuple[np.ndarray, np.ndarray]:
         """The classifier's training inputs (original units) and labels."""
-        est = self.classifier.estimator_
-        X = np.asarray(est.X_train_, dtype=float) * np.asarray(self.classifier.scaler_.scale_)
+        clf = self.classifier
+        if clf is None or clf.estimator_ is None or clf.scaler_ is None:
+            raise InputError("no model has been learned yet: nothing to save")
+        est = clf.estimator_
+        X = np.asarray(est.X_train_, dtype=float) * np.asarray(clf.scaler_.scale_)
         y = (np.asarray(est.y_train_) > 0).astype(np.int64)
         return X, y
 
@@ -455,7 +458,8 @@ def _declare(node: Any, cfg: Config, s: NodeSettings) -> tuple[Config, NodeSetti
         s,
         resolution_m=float(node.declare_parameter("map.resolution_m", s.resolution_m,
                                                   desc("map cell (m)")).value),
-        extent=tuple(float(v) for v in ext) if len(ext) == 4 else None,
+        extent=((float(ext[0]), float(ext[1]), float(ext[2]), float(ext[3]))
+                if len(ext) == 4 else None),
         help_entropy_threshold=float(node.declare_parameter(
             "help.entropy_threshold", s.help_entropy_threshold, desc("normalized")).value),
         help_ahead_m=float(node.declare_parameter("help.ahead_m", s.help_ahead_m,
@@ -531,7 +535,7 @@ class _TraversabilityNode:
         tp, d = self.cfg.topics, self.data
         qos = sensor_qos(self.s.sensor_reliable)
         sub = self.node.create_subscription
-        sub(message_class("sensor_msgs/msg/PointCloud2"), tp.clouds, d.on_cloud, qos)
+        sub(message_class("sensor_msgs/msg/PointCloud2"), str(tp.clouds), d.on_cloud, qos)
         if tp.odometry is not None:
             sub(message_class("nav_msgs/msg/Odometry"), tp.odometry,
                 d.handler(d.odom, tp.odometry), qos)
@@ -564,7 +568,7 @@ class _TraversabilityNode:
                         self._model_changed.clear()
                         self.publish_map(time.monotonic())
                     self._stop.wait(0.02)
-            except Exception as err:  # noqa: BLE001 -- a closed context at shutdown
+            except Exception as err:
                 if self._stop.is_set():
                     return
                 self.node.get_logger().error(f"map update failed: {err}")
@@ -577,7 +581,7 @@ class _TraversabilityNode:
         ready = self.data.ready(flush)
         if not ready:
             return False
-        for stamp, pts, t_recv in ready:
+        for stamp, pts, _ in ready:
             t0 = time.perf_counter()
             with limit_blas_threads(1):
                 self.lmap.add_cloud(pts, stamp)
@@ -767,14 +771,16 @@ def _save(out: Path, tn: _TraversabilityNode, force: bool) -> Path:
     from terragp.terrain.model import save_traversability_model
 
     lr = tn.learner
-    assert lr is not None
+    if lr is None or lr.classifier is None:
+        raise InputError("no model has been learned: nothing to save")
     X, y = lr.training_set()
+    clf = lr.classifier
     training = {"source": "live", "n_labels_live": lr.n_labels(),
                 "base_model": (tn.model.header.get("training_data_sha256")
                                if tn.model is not None else None)}
-    params = lr.classifier.fitted_params_
+    params = clf.fitted_params_
     path, _ = save_traversability_model(
-        out, lr.classifier, X, y, patch_config=tn.cfg.grid, label_config=tn.cfg.labelling,
+        out, clf, X, y, patch_config=tn.cfg.grid, label_config=tn.cfg.labelling,
         selection={"selection": "live", "params": params}, training=training,
         frames={"poses": tn.cfg.frames.odom, "robot": tn.cfg.frames.base}, force=force)
     return path
