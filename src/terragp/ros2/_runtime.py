@@ -18,7 +18,6 @@ QoS (:func:`sensor_qos`, :func:`map_qos`, :func:`reliable_qos`):
 from __future__ import annotations
 
 import contextlib
-import os
 from collections.abc import Iterator
 from typing import Any
 
@@ -123,20 +122,16 @@ def node_context(args: list[str] | None = None) -> Iterator[Any]:
 
 
 def spin_in_thread(node: Any, ctx: Any, threads: int = 2) -> tuple[Any, Any]:
-    """Spin ``node`` on a multi-threaded executor in a daemon thread; returns
-    ``(executor, thread)`` (stop with ``executor.shutdown()``)."""
+    """Spin ``node`` on an executor (``threads`` > 1: multi-threaded) in a daemon thread;
+    returns ``(executor, thread)`` (stop with ``executor.shutdown()``)."""
     import threading
 
     require_rclpy()
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
-    ex = MultiThreadedExecutor(num_threads=threads, context=ctx)
+    ex = (MultiThreadedExecutor(num_threads=threads, context=ctx) if threads > 1
+          else SingleThreadedExecutor(context=ctx))
     ex.add_node(node)
     th = threading.Thread(target=ex.spin, name=f"spin-{node.get_name()}", daemon=True)
     th.start()
     return ex, th
-
-
-def loopback_only() -> bool:
-    """Whether discovery is limited to this host (``ROS_AUTOMATIC_DISCOVERY_RANGE``)."""
-    return os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").upper() == "LOCALHOST"
