@@ -67,7 +67,8 @@ def test_every_numeric_option_has_a_range():
     assert (("traversability", "train"), "--max-train") in flags
     assert (("motion", "simulate"), "--cases") in flags
     assert (("motion", "simulate"), "--positions") in flags
-    assert 60 <= len(CASES) <= 200  # bounded, and every subcommand with numbers is covered
+    # bounded (node traversability and bag play added 40), and every subcommand is covered
+    assert 60 <= len(CASES) <= 300
 
 
 def _refused(argv: list[str], capsys, *needles: str) -> str:

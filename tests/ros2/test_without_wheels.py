@@ -48,3 +48,9 @@ def test_node_without_rclpy_names_the_extra(tmp_path):
 def test_node_needs_a_model_or_learning():
     r = _run("node", "traversability")
     assert r.returncode == 2 and "--model MODEL, --learn" in r.stderr
+
+
+def test_save_model_needs_learning(tmp_path):
+    r = _run("node", "traversability", "--model", str(tmp_path / "m.npz"), "--save-model",
+             str(tmp_path / "out.npz"))
+    assert r.returncode == 2 and "give --learn too" in r.stderr

@@ -722,6 +722,8 @@ def run_traversability_node(config: Config | None = None, model_path: str | Path
     cfg = as_config(config)
     if model_path is None and not s.learn:
         raise InputError("node traversability needs --model MODEL, --learn, or both")
+    if s.save_model and not s.learn:
+        raise InputError("--save-model saves what the node learned: give --learn too")
     out = check_output_file(s.save_model, s.force) if s.save_model else None
     model = load_traversability_model(model_path) if model_path is not None else None
     require_rclpy()
@@ -756,8 +758,6 @@ def run_traversability_node(config: Config | None = None, model_path: str | Path
     final["saved_model"] = None
     if out is not None and tn.learner is not None and tn.learner.classifier is not None:
         final["saved_model"] = str(_save(out, tn, s.force))
-    elif out is not None and model is not None:
-        final["saved_model"] = None  # nothing learned: the model file is unchanged
     return _strict(final)
 
 
