@@ -176,3 +176,48 @@ def test_save_model_never_overwrites(demo, tmp_path):
     code = cli_main(["node", "traversability", "--model", str(demo["dir"] / "model.npz"),
                      "--learn", "--save-model", str(out), "--duration-s", "1"])
     assert code == 2 and out.read_bytes() == b"x"
+
+
+@pytest.mark.parametrize("flavour", ["ros1", "sqlite3"])
+def test_bag_play_delivers_every_message(tmp_path, flavour):
+    """ROS 1 and ROS 2 sqlite3 bags played with their timing reach a subscriber whole."""
+    import threading
+    import time
+
+    import rclpy
+
+    from terragp.ros2._runtime import message_class, node_context, sensor_qos, spin_in_thread
+    from terragp.ros2.bag_play import play_bag
+
+    bag = tmp_path / ("demo.bag" if flavour == "ros1" else "demo")
+    simulate_demonstration_bag(bag, flavour=flavour, random_state=1, demonstration=
+                               DemonstrationConfig(path_length_m=3.0, n_presses=1,
+                                                   frame_spacing_m=0.4),
+                               arena_config=ArenaConfig(size_m=20.0, n_hills=4))
+    got: list = []
+    lock = threading.Lock()
+    with node_context() as ctx:
+        node = rclpy.create_node("terragp_test_play", context=ctx)
+        node.create_subscription(message_class("sensor_msgs/msg/PointCloud2"), "/camera/points",
+                                 lambda m: (lock.acquire(), got.append(m), lock.release()),
+                                 sensor_qos(True))
+        ex, _ = spin_in_thread(node, ctx, threads=1)
+        t0 = time.monotonic()
+        res = play_bag(bag, rate=5.0, wait_for=["/camera/points"], wait_timeout_s=30)
+        wall = time.monotonic() - t0
+        n = res["published"]["/camera/points"]
+        t_end = time.monotonic() + 10
+        while len(got) < n and time.monotonic() < t_end:
+            time.sleep(0.05)
+        ex.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+    assert len(got) == n > 0 and "/tf_static" in res["skipped_topics"]
+    first = got[0].header.stamp
+    assert first.sec > 1.7e9 and got[0].width > 0  # the bag's stamps and points, converted
+    # the timing: the bag's span divided by the rate (at least; discovery adds to it)
+    from terragp.io import read_demonstration_log
+
+    log = read_demonstration_log(bag)
+    span = (max(log.odometry.stamp_ns[-1], log.clouds[-1].stamp_ns)
+            - min(log.odometry.stamp_ns[0], log.clouds[0].stamp_ns)) / 1e9
+    assert wall >= 0.8 * span / 5.0
