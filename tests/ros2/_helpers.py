@@ -51,7 +51,7 @@ class Listener:
             reliable_qos(100))
         sub(message_class("std_msgs/msg/String"), STATUS_TOPIC,
             lambda m: self._add(self.status, json.loads(m.data)), reliable_qos(100))
-        self.ex, _ = spin_in_thread(self.node, ctx, threads=1)
+        self.ex, self.thread = spin_in_thread(self.node, ctx, threads=1)
 
     def _add(self, where: list, item) -> None:
         with self.lock:
@@ -73,6 +73,7 @@ class Listener:
 
     def close(self) -> None:
         self.ex.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=5.0)
         self.node.destroy_node()
         self._cm.__exit__(None, None, None)
 

@@ -153,12 +153,13 @@ def test_learning_grows_with_each_press(demo, tmp_path):
 
         presses = read_demonstration_log(demo["dir"] / "demo").button_stamps_ns
         assert presses.size == 2
-        st = [s for s in listener.status if s["last_update_ns"] is not None]
-        base = st[0]["n_train"]
+        st = [s for s in listener.status if s["labels_until_ns"] is not None] + [summary]
+        base = listener.status[0]["n_train"]
         for t in presses:
-            before = [s for s in st if s["last_update_ns"] < t]
-            after = [s for s in st if s["last_update_ns"] > t + 3_000_000_000]
-            assert before and after
+            # the learner's progress (labels stamped before labels_until_ns taken) around t
+            before = [s for s in st if s["labels_until_ns"] < t]
+            after = [s for s in st if s["labels_until_ns"] > t]
+            assert before and after, [s["labels_until_ns"] for s in st]
             assert max(s["n_untraversable"] for s in after) > before[-1]["n_untraversable"]
             assert max(s["n_train"] for s in after) > before[-1]["n_train"]
         assert summary["n_train"] > base
@@ -201,7 +202,7 @@ def test_bag_play_delivers_every_message(tmp_path, flavour):
         node.create_subscription(message_class("sensor_msgs/msg/PointCloud2"), "/camera/points",
                                  lambda m: (lock.acquire(), got.append(m), lock.release()),
                                  sensor_qos(True))
-        ex, _ = spin_in_thread(node, ctx, threads=1)
+        ex, spin = spin_in_thread(node, ctx, threads=1)
         t0 = time.monotonic()
         res = play_bag(bag, rate=5.0, wait_for=["/camera/points"], wait_timeout_s=30)
         wall = time.monotonic() - t0
@@ -210,6 +211,7 @@ def test_bag_play_delivers_every_message(tmp_path, flavour):
         while len(got) < n and time.monotonic() < t_end:
             time.sleep(0.05)
         ex.shutdown(timeout_sec=1.0)
+        spin.join(timeout=5.0)
         node.destroy_node()
     assert len(got) == n > 0 and "/tf_static" in res["skipped_topics"]
     first = got[0].header.stamp

@@ -27,7 +27,8 @@ Publishes:
     front of the latest pose, weighted by the distance to the line ahead), when its normalized
     entropy is at least ``help.entropy_threshold``; at most every ``help.period_s``.
 ``/terragp/status`` (``std_msgs/String``, JSON)
-    ``n_train``, ``n_untraversable`` (of them), ``n_labels`` (taken live), ``model``,
+    ``n_train``, ``n_untraversable`` (of them), ``n_labels`` (taken live),
+    ``labels_until_ns`` (the learner has taken the labels stamped before it), ``model``,
     ``learning``, ``n_clouds``, ``last_update_ns`` (stamp
     of the last mapped cloud), ``last_update_wall`` (UNIX s), ``map_latency_ms`` (cloud
     received to map published), ``update_ms`` (the map update), ``coverage``,
@@ -651,6 +652,7 @@ class _TraversabilityNode:
             pending = len(self.data.pending)
         return {"n_train": n_train, "n_untraversable": n_unt,
                 "n_labels": self.learner.n_labels() if self.learner is not None else 0,
+                "labels_until_ns": self.learner.done_ns if self.learner is not None else None,
                 "model": (self.model.method if self.model is not None else
                           ("gpc_height" if self.learner and self.learner.classifier else None)),
                 "learning": self.learner is not None, "pending_clouds": pending,
@@ -674,6 +676,8 @@ class _TraversabilityNode:
             self.learner.stop.set()
             if self.learner.thread.is_alive():
                 self.learner.thread.join(timeout=60)
+            with contextlib.suppress(TerragpError):  # the labels of the last clouds
+                self.learner.step(final=True)
         return self.status()
 
 
@@ -733,7 +737,7 @@ def run_traversability_node(config: Config | None = None, model_path: str | Path
         tn = _TraversabilityNode(ctx, cfg, s, model)
         from terragp.ros2._runtime import spin_in_thread
 
-        ex, _ = spin_in_thread(tn.node, ctx)
+        ex, spin = spin_in_thread(tn.node, ctx)
         tn.start()
         t_end = None if duration_s is None else time.monotonic() + float(duration_s)
         try:
@@ -751,6 +755,7 @@ def run_traversability_node(config: Config | None = None, model_path: str | Path
                 tn.publish_status()
                 time.sleep(0.2)  # let the last status out
             ex.shutdown(timeout_sec=1.0)
+            spin.join(timeout=5.0)
             tn.node.destroy_node()
     final["update_ms_median"], final["update_ms_p95"] = _median_p95(tn.update_ms)
     final["map_latency_ms_median"], final["map_latency_ms_p95"] = _median_p95(tn.latency_ms)
