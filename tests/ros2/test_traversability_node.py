@@ -120,20 +120,26 @@ def test_live_map_is_the_offline_map(demo, mapped):
 
 
 def test_help_request_where_entropy_is_high(demo, mapped):
+    """Each request is a known cell and heading of the map; on the final (offline) map the
+    normalized entropy of p at that cell and heading is high for most of them (the map kept
+    changing after some requests, as later clouds came)."""
+    from terragp.terrain.uncertainty import normalized_entropy
+
     listener, _ = mapped
     assert listener.help, "no help request"
-    e = demo["entropy"]
+    z = np.load(demo["dir"] / "map" / "map.npz")
+    per, hd = z["p_untraversable_per_heading"], z["headings_rad"]
+    ent = []
     for h in listener.help:
         assert h.header.frame_id == "odom"
         ix = int(np.floor((h.pose.position.x - demo["origin"][0]) / demo["res"]))
         iy = int(np.floor((h.pose.position.y - demo["origin"][1]) / demo["res"]))
-        # the threshold (0.8) on the entropy of the map at that time; the final map's
-        # entropy there stays high unless later clouds changed the cell
-        assert np.isfinite(e[ix, iy])
-    high = [e[int(np.floor((h.pose.position.x - demo["origin"][0]) / demo["res"])),
-              int(np.floor((h.pose.position.y - demo["origin"][1]) / demo["res"]))]
-            for h in listener.help]
-    assert max(high) >= 0.8
+        yaw = 2.0 * np.arctan2(h.pose.orientation.z, h.pose.orientation.w)
+        k = int(np.argmin(np.abs(np.angle(np.exp(1j * (hd - yaw))))))
+        assert abs(np.angle(np.exp(1j * (hd[k] - yaw)))) < 1e-6  # one of the map's headings
+        assert np.isfinite(per[k, ix, iy])
+        ent.append(float(normalized_entropy(np.array([per[k, ix, iy]]))[0]))
+    assert max(ent) >= 0.8 and np.median(ent) >= 0.6, ent
 
 
 def test_status_is_strict_json_with_the_training_size(mapped):
