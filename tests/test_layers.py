@@ -19,7 +19,7 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src" / "terragp"
 
 RANK = {"base": 0, "gp": 1, "filters": 1, "io": 2, "terrain": 3, "motion": 3, "sim": 4,
-        "evaluation": 5, "cli": 6}
+        "evaluation": 5, "ros2": 5, "cli": 6}
 
 
 def _module_name(path: Path) -> str:

@@ -495,6 +495,65 @@ class DynamicPredictor:
         self._lr_prev = (l0, r0)
         self.last_step = (m, v, terr)
 
+    # -- look-ahead ----------------------------------------------------------------------
+    @property
+    def applied(self) -> str | None:
+        """The model label the pending command's period will apply (None before the first
+        command)."""
+        return None if self._pending is None else self._pending[3]
+
+    def lookahead(self, n_steps: int, dt_s: float, start: ukf.GaussianState | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Predict ``n_steps`` command periods ahead of the pending command, holding it.
+
+        The pending command ``(l_t, r_t)`` (the last :meth:`add_command`) is applied for every
+        step, with the model it will apply (:attr:`applied`) and the previous command as
+        ``(l_{t-1}, r_{t-1})`` of the first step (eq. 10): step 1 is the very
+        :func:`velocity_step` that the next :meth:`add_command` makes when it comes ``dt_s``
+        later (Algorithm 1, lines 9-10, repeated over a horizon). The predictor is unchanged.
+
+        Parameters
+        ----------
+        n_steps : int
+            Steps ahead (0: only the start).
+        dt_s : float
+            Period of each step (s), usually the command period.
+        start : GaussianState, optional
+            Belief at the pending command's stamp (default :attr:`state`, the open-loop
+            belief); e.g. a measured pose with the filter's velocities.
+
+        Returns
+        -------
+        mean : ndarray of shape (n_steps + 1, 5)
+            ``x, y, theta, v_prev, omega_prev`` at the pending command's stamp and after each
+            step.
+        cov : ndarray of shape (n_steps + 1, 5, 5)
+
+        Raises
+        ------
+        InputError
+            No command yet, ``n_steps`` negative, ``dt_s`` not positive and finite.
+        """
+        if self._pending is None:
+            raise InputError("no command to look ahead from: call add_command first")
+        if n_steps < 0:
+            raise InputError(f"n_steps must be 0 or more, got {n_steps}")
+        if not (np.isfinite(dt_s) and dt_s > 0):
+            raise InputError(f"dt_s must be a positive period in seconds, got {dt_s}")
+        _, l0, r0, terr = self._pending
+        model = self._model(terr)
+        st = self.state if start is None else start
+        means = np.empty((n_steps + 1, 5))
+        covs = np.empty((n_steps + 1, 5, 5))
+        means[0], covs[0] = st.mean, st.cov
+        lp, rp = self._lr_prev
+        for k in range(n_steps):
+            cmd = np.array([lp, l0, rp, r0])
+            st, _, _, _ = velocity_step(st, model, cmd, dt_s, self.use_ukf, self.noise)
+            means[k + 1], covs[k + 1] = st.mean, st.cov
+            lp, rp = l0, r0
+        return means, covs
+
 
 @dataclass(frozen=True)
 class DynamicResult:

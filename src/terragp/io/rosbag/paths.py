@@ -13,10 +13,10 @@ from terragp.io.rosbag.typestore import grid_map_typestore
 from terragp.io.rosbag.writer import BagWriter
 from terragp.logs import PoseSeries
 
-__all__ = ["write_path_bag"]
+__all__ = ["covariance_6x6", "write_path_bag"]
 
 
-def _covariance_6x6(cov: np.ndarray) -> np.ndarray:
+def covariance_6x6(cov: np.ndarray) -> np.ndarray:
     """ROS pose covariance (x, y, z, roll, pitch, yaw) from (2, 2) xy, (3, 3) x-y-yaw or (6, 6)."""
     c = np.asarray(cov, dtype=float)
     out = np.zeros((6, 6))
@@ -74,6 +74,6 @@ def write_path_bag(path: str | Path, poses: PoseSeries, covariances: np.ndarray 
                 header=header_msg(ts, int(s), poses.frame_id, i),
                 pose=t["geometry_msgs/msg/PoseWithCovariance"](
                     pose=pose_msg(ts, poses.position[i], poses.orientation[i]),
-                    covariance=_covariance_6x6(cov[i]).reshape(-1))))
+                    covariance=covariance_6x6(cov[i]).reshape(-1))))
     w.custom["terragp.kind"] = "predicted_path"
     return w.close()

@@ -1,0 +1,397 @@
+"""``terragp node motion``: the live stream gives what ``motion predict`` gives offline.
+
+Without rclpy, :class:`~terragp.ros2.motion_node.MotionStream` is checked against the offline
+prediction by replaying the bag's messages in stamp order in this process. With rclpy (the
+``[ros2]`` extra), the node runs as its own process on the real middleware (Fast DDS, loopback
+only: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a random ``ROS_DOMAIN_ID``), a simulated
+drive bag is played into it at 3x its speed and a subscriber checks the terrain beliefs and
+predicted paths against the offline ``motion predict`` of the same bag and model.
+
+Tolerance: the node runs the offline code (the same :class:`DynamicPredictor`, the same inputs
+in the same order, float64 all the way through DDS), so the path's first pose at each command
+equals the offline prediction's row to 1e-9 (the start pose is interpolated by other code, a
+rounding's difference); its second pose, one measured command period later, equals the next
+row to 1e-6 m: the simulated periods alternate 333 333 333 and 333 333 334 ns, the look-ahead
+uses their median.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import random
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from terragp.errors import InputError
+from terragp.evaluation.motion_plots import plot_prediction  # noqa: F401 - offline as the CLI
+from terragp.io import read_drive_log
+from terragp.motion.model_file import load_motion_model
+from terragp.motion.pipeline import run_dynamic
+from terragp.motion.prediction import predict_motion_from_bag
+from terragp.motion.training import parse_bag_terrain, train_motion_from_bags
+from terragp.ros2.motion_node import MotionStream, require_rclpy
+from terragp.sim.drive_bags import simulate_drive_bags
+
+HAVE_RCLPY = importlib.util.find_spec("rclpy") is not None
+needs_rclpy = pytest.mark.skipif(not HAVE_RCLPY, reason='rclpy absent: pip install '
+                                 '"terragp[ros2]" (ROS 2 wheels) to test the node on DDS')
+SMALL = {"n_max": 60, "n_hyper": 40, "n_classifier": 90}  # tiny models: fast, not accurate
+RATE = 3.0  # bag play speed-up
+HORIZON_S = 1.0
+SRC = str(Path(__file__).resolve().parents[2] / "src")
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    """A simulated drive bag, a model trained on the simulated training drives, and the offline
+    `motion predict` of the bag (its prediction.csv rows)."""
+    d = tmp_path_factory.mktemp("node_motion")
+    sim = simulate_drive_bags(d / "drives", random_state=0, n_cases=60, n_test_positions=45)
+    train_motion_from_bags([parse_bag_terrain(s) for s in sim["bag_args"]], d / "motion.npz",
+                           random_state=0, **SMALL)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        predict_motion_from_bag(sim["test"], d / "motion.npz", d / "pred")
+    with open(d / "pred" / "prediction.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    return {"dir": d, "bag": sim["test"], "model": d / "motion.npz", "rows": rows}
+
+
+def _offline(rows):
+    mean = np.array([[float(r["x_m"]), float(r["y_m"]), float(r["theta_rad"])] for r in rows])
+    cov = np.array([[float(r["cov_xx"]), float(r["cov_xy"]), float(r["cov_xtheta"]),
+                     float(r["cov_yy"]), float(r["cov_ytheta"]), float(r["cov_thetatheta"])]
+                    for r in rows])
+    return (np.array([int(r["stamp_ns"]) for r in rows]), mean, cov,
+            [r["applied_terrain"] for r in rows[1:]])
+
+
+def _offline_beliefs(bag, model, stamps):
+    """The Bayes filter's belief at each command stamp in the offline replay."""
+    from terragp.motion.dataset import VelocityDataset
+
+    log = read_drive_log(bag, require_odometry=False)
+    mm = load_motion_model(model)
+    K = stamps.size
+    b = 0.5 * mm.track_width_m * log.commands.angular_z
+    ds = VelocityDataset(X=np.full((K - 1, 6), np.nan), Y=np.full((K - 1, 2), np.nan),
+                         stamp_ns=stamps, left=(log.commands.linear_x - b)[:-1],
+                         right=(log.commands.linear_x + b)[:-1], dt_s=np.diff(stamps) * 1e-9,
+                         pose_xyt=np.zeros((K, 3)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_dynamic(log, ds, mm.classifier, mm.velocity, tau_mps=mm.tau_mps)
+    prior = np.asarray(mm.classifier.prior_, dtype=float)
+    out = []
+    for t in stamps:
+        i = int(np.searchsorted(res.class_stamp_ns, t, side="right"))
+        out.append(res.belief[i - 1] if i else prior / prior.sum())
+    return res.classes, np.array(out), int(res.class_stamp_ns.size)
+
+
+def _cov3(c6):
+    xx, xy, xt, yy, yt, tt = c6
+    return np.array([[xx, xy, xt], [xy, yy, yt], [xt, yt, tt]])
+
+
+# ------------------------------------------------------------------ without the middleware
+
+def _bag_events(bag):
+    from terragp._geometry import yaw_from_quaternion
+
+    log = read_drive_log(bag, require_odometry=False)
+    ev = [(int(t), 1, ("imu", float(a))) for t, a in
+          zip(log.imu.stamp_ns, log.imu.linear_acceleration[:, 2], strict=True)]
+    yaw = yaw_from_quaternion(log.pose.orientation)
+    ev += [(int(t), 2, ("pose", float(p[0]), float(p[1]), float(y))) for t, p, y in
+           zip(log.pose.stamp_ns, log.pose.position, yaw, strict=True)]
+    ev += [(int(t), 0, ("cmd", float(v), float(w))) for t, v, w in
+           zip(log.commands.stamp_ns, log.commands.linear_x, log.commands.angular_z,
+               strict=True)]
+    return sorted(ev, key=lambda e: (e[0], e[1]))  # a command before the IMU of its stamp
+
+
+def _replay(stream, events):
+    ups = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for t, _, e in events:
+            if e[0] == "imu":
+                stream.add_imu(t, e[1])
+            elif e[0] == "pose":
+                stream.add_pose(t, *e[1:])
+            else:
+                stream.add_command(t, e[1], e[2], 0.0)
+            ups += stream.poll(0.0)  # no time passes: only complete inputs release a command
+        ups += stream.poll(1e9)
+    return ups
+
+
+def test_stream_matches_motion_predict(drive):
+    stamps, mean, cov, applied = _offline(drive["rows"])
+    mm = load_motion_model(drive["model"])
+    ups = _replay(MotionStream(mm, horizon_s=HORIZON_S), _bag_events(drive["bag"]))
+    assert [u.stamp_ns for u in ups] == stamps.tolist()
+    got = np.array([u.path_mean[0] for u in ups])
+    np.testing.assert_allclose(got, mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.array([u.path_cov[0] for u in ups]),
+                               np.array([_cov3(c) for c in cov]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.array([u.path_mean[1] for u in ups[:-1]]), mean[1:],
+                               rtol=0, atol=1e-6)
+    assert [u.applied for u in ups[:-1]] == applied
+    classes, beliefs, n_class = _offline_beliefs(drive["bag"], drive["model"], stamps)
+    assert list(ups[0].classes) == list(classes)
+    np.testing.assert_allclose(np.array([u.belief for u in ups]), beliefs, atol=1e-12)
+    assert n_class >= 1 and ups[-1].n_classifications == n_class
+    # the horizon: ceil(1.0 s / (1/3 s)) = 3 steps ahead, stamped one period apart
+    assert all(u.path_mean.shape == (4, 3) for u in ups[2:])
+    assert np.allclose(np.diff(ups[-1].path_stamp_ns), 1e9 / 3, atol=2)
+    # the position uncertainty grows along the look-ahead
+    tr = [np.trace(c[:2, :2]) for c in ups[-1].path_cov]
+    assert all(b > a for a, b in zip(tr, tr[1:], strict=False))
+
+
+def test_stream_anchor_pose_starts_at_the_odometry(drive):
+    from terragp._geometry import yaw_from_quaternion
+
+    mm = load_motion_model(drive["model"])
+    ups = _replay(MotionStream(mm, horizon_s=HORIZON_S, anchor="pose"),
+                  _bag_events(drive["bag"]))
+    log = read_drive_log(drive["bag"])
+    t = log.pose.stamp_ns
+    u = ups[20]
+    tq = float(u.stamp_ns - t[0])
+    tf = (t - t[0]).astype(float)
+    yaw = np.unwrap(yaw_from_quaternion(log.pose.orientation))
+    want = [np.interp(tq, tf, log.pose.position[:, 0]), np.interp(tq, tf, log.pose.position[:, 1]),
+            np.interp(tq, tf, yaw)]  # the odometry at the command, as motion predict reads it
+    assert u.anchor == "pose"
+    np.testing.assert_allclose(u.path_mean[0], want, atol=1e-9)
+    assert u.path_cov[0, 0, 0] == pytest.approx(0.01 ** 2)
+
+
+def test_stream_waits_for_the_imu_then_times_out(drive):
+    mm = load_motion_model(drive["model"])
+    s = MotionStream(mm, sync_timeout_s=0.05, use_pose=False)
+    s.add_imu(1_000_000_000, 9.81)
+    s.add_command(1_000_000_000, 0.5, 0.0, arrival_s=10.0)
+    assert s.poll(10.01) == []  # no IMU after the stamp yet
+    s.add_imu(1_010_000_000, 9.81)
+    assert len(s.poll(10.02)) == 1  # the IMU passed the stamp
+    s.add_command(1_333_000_000, 0.5, 0.0, arrival_s=10.3)
+    assert s.poll(10.32) == []
+    (u,) = s.poll(10.36)  # waited sync_timeout_s
+    assert u.wait_s >= 0.05 and s.counters.timed_out == 1
+    s.add_command(1_333_000_000, 0.5, 0.0, arrival_s=10.4)  # a repeated stamp: dropped
+    s.add_command(1_666_000_000, float("nan"), 0.0, arrival_s=10.4)
+    assert s.counters.dropped_commands == 2 and s.pending() == 0
+
+
+def test_stream_refuses_bad_settings(drive):
+    mm = load_motion_model(drive["model"])
+    with pytest.raises(InputError, match="anchor"):
+        MotionStream(mm, anchor="map")
+    with pytest.raises(InputError, match="horizon_s"):
+        MotionStream(mm, horizon_s=-1.0)
+    with pytest.raises(InputError, match="unknown terrain"):
+        MotionStream(mm, initial_terrain="ice")
+
+
+def test_missing_wheels_say_how_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "rclpy", None)  # import rclpy raises ImportError
+    with pytest.raises(InputError, match=r'pip install "terragp\[ros2\]"'):
+        require_rclpy()
+
+
+def test_cli_missing_model_is_clear(tmp_path):
+    import argparse
+
+    from terragp.ros2.motion_node import add_motion_parser
+
+    p = argparse.ArgumentParser()
+    add_motion_parser(p.add_subparsers())
+    a = p.parse_args(["motion", "--model", str(tmp_path / "none.npz"), "--horizon", "2",
+                      "--ros-args", "-p", "anchor:=pose"])
+    assert a.ros_args == ["-p", "anchor:=pose"]
+    with pytest.raises(InputError, match="no such file; train one"):
+        a.func(a)
+
+
+# --------------------------------------------------------------------- on the middleware
+
+_RUNNER = """
+import argparse, sys
+from terragp.ros2.motion_node import add_motion_parser
+p = argparse.ArgumentParser()
+add_motion_parser(p.add_subparsers())
+a = p.parse_args(sys.argv[1:])
+sys.exit(a.func(a))
+"""
+
+
+@pytest.fixture
+def ros_env(monkeypatch):
+    """Loopback-only discovery on a random domain, for this process and the node's."""
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(1, 100)))
+    monkeypatch.setenv("PYTHONPATH", SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return dict(os.environ)
+
+
+def _start_node(env, model, *extra):
+    return subprocess.Popen([sys.executable, "-c", _RUNNER, "motion", "--model", str(model),
+                             "--horizon", str(HORIZON_S), "--duration", "50", *extra],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+class _Bus:
+    """A player of a bag's raw messages and a subscriber of the node's outputs, in one rclpy
+    context spun in a thread."""
+
+    def __init__(self, rclpy):
+        from nav_msgs.msg import Path as PathMsg
+        from std_msgs.msg import String
+
+        self.rclpy = rclpy
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node("terragp_test_motion", context=self.ctx)
+        self.terrain, self.paths = [], []
+        self.subs = [
+            self.node.create_subscription(String, "/terragp/terrain",
+                                          lambda m: self.terrain.append(json.loads(m.data)), 100),
+            self.node.create_subscription(PathMsg, "/terragp/predicted_path",
+                                          self.paths.append, 100)]
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        while self.ctx.ok():
+            try:
+                self.ex.spin_once(timeout_sec=0.05)
+            except Exception:  # shut down while spinning
+                return
+
+    def publishers(self, topics):
+        import importlib
+
+        from rclpy.qos import QoSProfile
+
+        pubs = {}
+        for topic, msgtype in topics.items():
+            pkg, _, name = msgtype.split("/")
+            cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
+            pubs[topic] = self.node.create_publisher(cls, topic, QoSProfile(depth=100))
+        return pubs
+
+    def wait(self, ok, what, proc, timeout=30.0):
+        t_end = time.monotonic() + timeout
+        while not ok():
+            if proc.poll() is not None:
+                raise AssertionError(f"the node exited while waiting for {what}: "
+                                     f"{proc.communicate()[1][-3000:]}")
+            if time.monotonic() > t_end:
+                raise AssertionError(f"timed out waiting for {what}")
+            time.sleep(0.05)
+
+    def close(self):
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.ctx)
+        self.thread.join(5)
+
+
+def _play(bag, pubs, rate):
+    """Publish the bag's serialized messages (CDR, as recorded) with their timing / rate."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(bag) as r:
+        conns = [c for c in r.connections if c.topic in pubs]
+        t_first, w0 = None, time.monotonic()
+        for conn, t, raw in r.messages(connections=conns):
+            if t_first is None:
+                t_first = t
+            delay = w0 + (t - t_first) * 1e-9 / rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            pubs[conn.topic].publish(bytes(raw))
+
+
+@needs_rclpy
+def test_node_on_dds_matches_motion_predict(drive, ros_env):
+    rclpy = require_rclpy()
+    stamps, mean, cov, applied = _offline(drive["rows"])
+    proc = _start_node(ros_env, drive["model"], "--ros-args", "-p", "sync_timeout_s:=0.2")
+    bus = _Bus(rclpy)
+    try:
+        pubs = bus.publishers({"/cmd_vel": "geometry_msgs/msg/TwistStamped",
+                               "/imu/data": "sensor_msgs/msg/Imu",
+                               "/odom": "nav_msgs/msg/Odometry"})
+        bus.wait(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
+                 "the node's subscriptions", proc)
+        bus.wait(lambda: all(s.get_publisher_count() >= 1 for s in bus.subs),
+                 "the node's publishers", proc)
+        _play(drive["bag"], pubs, RATE)
+        bus.wait(lambda: len(bus.paths) >= stamps.size and len(bus.terrain) >= stamps.size,
+                 f"{stamps.size} predicted paths", proc, timeout=15.0)
+    finally:
+        proc.send_signal(2)  # Ctrl-C: the node stops and prints its summary
+        try:
+            _, err = proc.communicate(timeout=15)
+        finally:
+            bus.close()
+    assert proc.returncode == 0, err[-3000:]
+    summary = json.loads(err.strip().splitlines()[-1])
+    assert summary["n_updates"] == stamps.size and summary["dropped_commands"] == 0
+    got_stamps = [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in bus.paths]
+    assert got_stamps == stamps.tolist()
+    from terragp._geometry import yaw_from_quaternion
+
+    def xyt(pose):
+        q = pose.orientation
+        return [pose.position.x, pose.position.y,
+                float(yaw_from_quaternion(np.array([[q.x, q.y, q.z, q.w]]))[0])]
+
+    first = np.array([xyt(p.poses[0].pose) for p in bus.paths])
+    np.testing.assert_allclose(first, mean, rtol=0, atol=1e-9)
+    second = np.array([xyt(p.poses[1].pose) for p in bus.paths[:-1]])
+    np.testing.assert_allclose(second, mean[1:], rtol=0, atol=1e-6)
+    assert all(p.header.frame_id == "odom" for p in bus.paths)
+    # terrain beliefs: the offline filter's at each command, the applied model the offline one
+    classes, beliefs, n_class = _offline_beliefs(drive["bag"], drive["model"], stamps)
+    assert [m["stamp_ns"] for m in bus.terrain] == stamps.tolist()
+    got = np.array([[m["belief"][c] for c in classes] for m in bus.terrain])
+    np.testing.assert_allclose(got, beliefs, atol=1e-12)
+    assert [m["applied"] for m in bus.terrain[:-1]] == applied
+    assert bus.terrain[-1]["n_classifications"] == n_class >= 1
+
+
+@needs_rclpy
+def test_node_refuses_a_command_topic_of_another_type(drive, ros_env):
+    rclpy = require_rclpy()
+    proc = _start_node(ros_env, drive["model"])
+    bus = _Bus(rclpy)
+    try:
+        bus.publishers({"/cmd_vel": "std_msgs/msg/String"})
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        bus.close()
+    assert proc.returncode != 0
+    assert "/cmd_vel carries std_msgs/msg/String" in err
+    assert "geometry_msgs/msg/Twist or geometry_msgs/msg/TwistStamped" in err
