@@ -356,6 +356,8 @@ def test_node_on_dds_matches_motion_predict(drive, ros_env):
     assert proc.returncode == 0, err[-3000:]
     summary = json.loads(err.strip().splitlines()[-1])
     assert summary["n_updates"] == stamps.size and summary["dropped_commands"] == 0
+    # every IMU sample arrived (a lost one splits the 128-sample windows: other classifications)
+    assert summary["imu_gaps"] == 0 and summary["imu_samples"] == 100 * 15, summary
     got_stamps = [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in bus.paths]
     assert got_stamps == stamps.tolist()
     from terragp._geometry import yaw_from_quaternion

@@ -138,6 +138,7 @@ class MotionUpdate:
 @dataclass
 class _Counters:
     commands: int = 0
+    imu: int = 0
     dropped_commands: int = 0
     dropped_imu: int = 0
     dropped_poses: int = 0
@@ -217,6 +218,7 @@ class MotionStream:
             return
         self._imu_last = int(stamp_ns)
         self._imu.append((int(stamp_ns), float(az)))
+        self.counters.imu += 1
         if not self._started and len(self._imu) > _MAX_IMU_BUFFER:
             self._imu.popleft()
 
@@ -466,7 +468,7 @@ def run_motion_node(model: str | Path | MotionModel | None = None, *,
             command_period_s=period if period > 0 else None,
             initial_terrain=values["initial_terrain"] or None)
         live = _LiveMotion(node, stream, topics, ctype, values, rqos, mc, on_update)
-        executor = SingleThreadedExecutor(context=context)
+        executor = _executor(context, SingleThreadedExecutor)
         executor.add_node(node)
         t_end = None if duration_s is None else time.monotonic() + float(duration_s)
         try:
@@ -485,6 +487,22 @@ def run_motion_node(model: str | Path | MotionModel | None = None, *,
         node.destroy_node()
         if context.ok():
             rclpy.shutdown(context=context)
+
+
+def _executor(context: Any, fallback: Any) -> Any:
+    """rclpy's EventsExecutor (its C++ event queue takes a 100 Hz IMU and odometry without
+    rebuilding a wait set per message) where it exists and ``TERRAGP_ROS_EXECUTOR`` is not
+    ``single``; else ``fallback`` (the SingleThreadedExecutor)."""
+    import os
+
+    if os.environ.get("TERRAGP_ROS_EXECUTOR", "events") != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            pass
+        else:
+            return EventsExecutor(context=context)
+    return fallback(context=context)
 
 
 def _quantiles_ms(values: Sequence[float]) -> dict[str, float | None]:
@@ -627,7 +645,9 @@ class _LiveMotion:
         c = self.stream.counters
         return {"n_updates": len(self.publish_s),
                 "n_classifications": len(self.stream.predictor.classifications),
-                "commands": c.commands, "dropped_commands": c.dropped_commands,
+                "commands": c.commands, "imu_samples": c.imu,
+                "imu_gaps": int(self.stream.predictor.n_gaps),
+                "dropped_commands": c.dropped_commands,
                 "dropped_imu": c.dropped_imu, "dropped_poses": c.dropped_poses,
                 "timed_out": c.timed_out, "step_ms": _quantiles_ms(self.step_s),
                 "publish_ms": _quantiles_ms(self.publish_s)}

@@ -1,0 +1,234 @@
+"""Benchmark: per-command latency of ``terragp node motion`` on the real middleware.
+
+Simulates the motion drives as bags (``terragp motion simulate --bag``), trains a model on the
+training drives (not timed), starts the node as its own process (Fast DDS, loopback only, a
+random ``ROS_DOMAIN_ID``), plays the test drive's commands, IMU and odometry into it at
+``--rate`` times their speed, and prints per command, median and 95th percentile:
+
+* ``step``: the node's compute for a command (the IMU samples it releases -- FFT, GPC and Bayes
+  filter when a window completes --, the GP velocity + UKF step, the look-ahead over the
+  horizon), as the node measures it;
+* ``callback_to_publish``: from the start of the callback that released the command to the
+  last of its three publishes (the step plus building and publishing the messages);
+* ``end_to_end``: from the player's publish of a command to the subscriber's receipt of its
+  predicted path (adds DDS transport both ways and the wait for the IMU to pass the command's
+  stamp, at most one IMU period);
+
+and, as the reference measured in the same run, the same per-command step replayed in this
+process without the middleware (:class:`terragp.ros2.motion_node.MotionStream`, the messages in
+stamp order), with the ratio of the node's step to it.
+
+Run: ``python benchmarks/node_motion_latency.py [--quick] [--rate 4] [--horizon 3]
+[--positions 190] [--anchor open_loop|pose]``. Needs the ``[ros2]`` extra. Prints a table and a
+JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+_RUNNER = """
+import argparse, sys
+from terragp.ros2.motion_node import add_motion_parser
+p = argparse.ArgumentParser()
+add_motion_parser(p.add_subparsers())
+a = p.parse_args(sys.argv[1:])
+sys.exit(a.func(a))
+"""
+
+
+def _q(values) -> dict:
+    a = np.asarray(values, dtype=float) * 1e3
+    return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
+            "n": int(a.size)}
+
+
+def _offline_steps(bag: str, model, horizon: float, anchor: str, repeats: int
+                   ) -> tuple[list[float], int]:
+    """Per-command step times of the stream replayed in this process (the reference), and
+    the windows it classified."""
+    from terragp._geometry import yaw_from_quaternion
+    from terragp.io import read_drive_log
+    from terragp.ros2.motion_node import MotionStream
+
+    log = read_drive_log(bag, require_odometry=False)
+    yaw = yaw_from_quaternion(log.pose.orientation)
+    ev = [(int(t), 1, float(a), 0.0, 0.0) for t, a in
+          zip(log.imu.stamp_ns, log.imu.linear_acceleration[:, 2], strict=True)]
+    ev += [(int(t), 2, float(p[0]), float(p[1]), float(y)) for t, p, y in
+           zip(log.pose.stamp_ns, log.pose.position, yaw, strict=True)]
+    ev += [(int(t), 0, float(v), float(w), 0.0) for t, v, w in
+           zip(log.commands.stamp_ns, log.commands.linear_x, log.commands.angular_z,
+               strict=True)]
+    ev.sort(key=lambda e: (e[0], e[1]))
+    steps: list[float] = []
+    for _ in range(repeats):
+        s = MotionStream(model, horizon_s=horizon, anchor=anchor)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for t, kind, a, b, c in ev:
+                if kind == 1:
+                    s.add_imu(t, a)
+                elif kind == 2:
+                    s.add_pose(t, a, b, c)
+                else:
+                    s.add_command(t, a, b, 0.0)
+                steps += [u.step_s for u in s.poll(0.0)]
+            steps += [u.step_s for u in s.poll(1e9)]
+    return steps, len(s.predictor.classifications)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="60 training cases per terrain "
+                    "instead of 300, a 60-position test drive")
+    ap.add_argument("--rate", type=float, default=4.0, help="play speed-up (default 4)")
+    ap.add_argument("--horizon", type=float, default=3.0, help="look-ahead, s (default 3)")
+    ap.add_argument("--positions", type=int, default=None,
+                    help="commands of the test drive (default 190, the paper's; 60 --quick)")
+    ap.add_argument("--anchor", default="open_loop", choices=["open_loop", "pose"])
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    try:
+        import rclpy
+    except ImportError:
+        print('needs the ROS 2 wheels: pip install "terragp[ros2]"', file=sys.stderr)
+        return 2
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile
+    from rosbags.rosbag2 import Reader
+
+    from terragp.motion.model_file import load_motion_model
+    from terragp.motion.training import parse_bag_terrain, train_motion_from_bags
+    from terragp.sim.drive_bags import simulate_drive_bags
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["ROS_DOMAIN_ID"] = str(random.Random().randint(1, 100))
+    os.environ["PYTHONPATH"] = SRC + os.pathsep + os.environ.get("PYTHONPATH", "")
+    positions = args.positions or (60 if args.quick else 190)
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        sim = simulate_drive_bags(d / "drives", random_state=args.seed,
+                                  n_cases=60 if args.quick else 300, n_test_positions=positions)
+        t0 = time.perf_counter()
+        train_motion_from_bags([parse_bag_terrain(s) for s in sim["bag_args"]],
+                               d / "motion.npz", random_state=args.seed)
+        train_s = time.perf_counter() - t0
+        model = load_motion_model(d / "motion.npz")
+        offline, n_class_offline = _offline_steps(sim["test"], model, args.horizon,
+                                                  args.anchor, 3)
+
+        proc = subprocess.Popen(
+            [sys.executable, "-c", _RUNNER, "motion", "--model", str(d / "motion.npz"),
+             "--horizon", str(args.horizon), "--anchor", args.anchor, "--duration", "600"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx)
+        node = rclpy.create_node("terragp_bench_motion", context=ctx)
+        received: dict[int, float] = {}
+
+        def on_path(msg) -> None:
+            received[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = \
+                time.perf_counter()
+
+        sub = node.create_subscription(PathMsg, "/terragp/predicted_path", on_path, 100)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        stop = threading.Event()
+
+        def spin() -> None:
+            while not stop.is_set() and ctx.ok():
+                ex.spin_once(timeout_sec=0.05)
+
+        th = threading.Thread(target=spin, daemon=True)
+        th.start()
+        sent: dict[int, float] = {}
+        with Reader(sim["test"]) as r:
+            conns = [c for c in r.connections if c.topic in ("/cmd_vel", "/imu/data", "/odom")]
+            pubs = {}
+            import importlib
+
+            for c in conns:
+                pkg, _, name = c.msgtype.split("/")
+                cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
+                pubs[c.topic] = node.create_publisher(cls, c.topic, QoSProfile(depth=100))
+            t_wait = time.monotonic() + 60
+            while not (all(p.get_subscription_count() for p in pubs.values())
+                       and sub.get_publisher_count()):
+                if time.monotonic() > t_wait or proc.poll() is not None:
+                    proc.kill()
+                    print(proc.communicate()[1][-2000:], file=sys.stderr)
+                    return 1
+                time.sleep(0.05)
+            from rosbags.typesys import Stores, get_typestore
+
+            ts = get_typestore(Stores.ROS2_HUMBLE)
+            t_first, w0 = None, time.monotonic()
+            for conn, t, raw in r.messages(connections=conns):
+                t_first = t if t_first is None else t_first
+                delay = w0 + (t - t_first) * 1e-9 / args.rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                if conn.topic == "/cmd_vel":
+                    h = ts.deserialize_cdr(bytes(raw), conn.msgtype).header.stamp
+                    sent[h.sec * 10**9 + h.nanosec] = time.perf_counter()
+                pubs[conn.topic].publish(bytes(raw))
+        t_wait = time.monotonic() + 10
+        while len(received) < len(sent) and time.monotonic() < t_wait:
+            time.sleep(0.05)
+        proc.send_signal(2)
+        _, err = proc.communicate(timeout=30)
+        stop.set()
+        th.join(5)
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    summary = json.loads(err.strip().splitlines()[-1])
+    e2e = [received[k] - sent[k] for k in sent if k in received]
+    off = _q(offline)
+    out = {
+        "positions": positions, "rate": args.rate, "horizon_s": args.horizon,
+        "anchor": args.anchor, "train_s": train_s, "n_updates": summary["n_updates"],
+        "n_sent": len(sent), "n_received": len(e2e),
+        "n_classifications": summary["n_classifications"],
+        "n_classifications_offline": n_class_offline,
+        "imu_samples": summary["imu_samples"], "imu_gaps": summary["imu_gaps"],
+        "step": summary["step_ms"], "callback_to_publish": summary["publish_ms"],
+        "end_to_end": _q(e2e) if e2e else None, "offline_step": off,
+        "step_median_vs_offline": summary["step_ms"]["median"] / off["median_ms"],
+        "load_1min": os.getloadavg()[0], "cpus": os.cpu_count(),
+    }
+    print(f"terragp node motion, {positions} commands at {args.rate:g}x, horizon "
+          f"{args.horizon:g} s, anchor {args.anchor} (load {out['load_1min']:.2f}, "
+          f"{out['cpus']} CPUs)")
+    print(f"{'':24s}{'median ms':>12s}{'p95 ms':>10s}")
+    for k, v in (("step (node)", summary["step_ms"]),
+                 ("callback to publish", summary["publish_ms"])):
+        print(f"{k:24s}{v['median']:12.2f}{v['p95']:10.2f}")
+    if e2e:
+        print(f"{'end to end':24s}{out['end_to_end']['median_ms']:12.2f}"
+              f"{out['end_to_end']['p95_ms']:10.2f}")
+    print(f"{'step offline (ref)':24s}{off['median_ms']:12.2f}{off['p95_ms']:10.2f}")
+    print(f"node step / offline step (medians): {out['step_median_vs_offline']:.2f}; "
+          f"{len(e2e)}/{len(sent)} paths received; windows classified "
+          f"{summary['n_classifications']} (offline {n_class_offline})")
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
