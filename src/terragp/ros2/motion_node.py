@@ -258,6 +258,11 @@ class MotionStream:
             out.append(self._process(stamp, v, omega, now_s - arrival))
         return out
 
+    @property
+    def last_imu_ns(self) -> int | None:
+        """The newest IMU stamp received (None before the first)."""
+        return self._imu_last
+
     def pending(self) -> int:
         """Commands waiting for their inputs."""
         return len(self._cmds)
@@ -528,6 +533,7 @@ class _LiveMotion:
         self.publish_s: list[float] = []
         self._rqos = rqos
         self._cmd_sub: Any = None
+        self._clock_warned = False
         self._expected: dict[str, tuple[str, ...]] = {}
         if topics["imu"] is not None:
             self._expected[topics["imu"]] = ("sensor_msgs/msg/Imu",)
@@ -609,6 +615,17 @@ class _LiveMotion:
     def _on_command(self, msg: Any) -> None:
         t0 = time.perf_counter()
         stamp, v, w = self.mc.command_of(msg, self._now_ns(), self.use_header)
+        imu_last = self.stream.last_imu_ns
+        if (not self._clock_warned and imu_last is not None
+                and abs(imu_last - stamp) > 5_000_000_000):
+            # a plain Twist is stamped by the node's clock, the IMU by its header: a bag
+            # played without /clock puts them on different clocks
+            self._clock_warned = True
+            self.node.get_logger().warning(
+                f"commands and IMU are {abs(imu_last - stamp) * 1e-9:.1f} s apart: plain "
+                "geometry_msgs/Twist is stamped by this node's clock, the IMU by its header; "
+                "set -p timing.use_header_stamps:=false (receive times for all) or run with "
+                "use_sim_time and a /clock")
         self.stream.add_command(stamp, v, w, time.monotonic())
         self._release(t0)
 
