@@ -60,34 +60,16 @@ def _offline_steps(bag: str, model, horizon: float, anchor: str, repeats: int
                    ) -> tuple[list[float], int]:
     """Per-command step times of the stream replayed in this process (the reference), and
     the windows it classified."""
-    from terragp._geometry import yaw_from_quaternion
     from terragp.io import read_drive_log
     from terragp.ros2.motion_node import MotionStream
 
     log = read_drive_log(bag, require_odometry=False)
-    yaw = yaw_from_quaternion(log.pose.orientation)
-    ev = [(int(t), 1, float(a), 0.0, 0.0) for t, a in
-          zip(log.imu.stamp_ns, log.imu.linear_acceleration[:, 2], strict=True)]
-    ev += [(int(t), 2, float(p[0]), float(p[1]), float(y)) for t, p, y in
-           zip(log.pose.stamp_ns, log.pose.position, yaw, strict=True)]
-    ev += [(int(t), 0, float(v), float(w), 0.0) for t, v, w in
-           zip(log.commands.stamp_ns, log.commands.linear_x, log.commands.angular_z,
-               strict=True)]
-    ev.sort(key=lambda e: (e[0], e[1]))
     steps: list[float] = []
     for _ in range(repeats):
         s = MotionStream(model, horizon_s=horizon, anchor=anchor)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            for t, kind, a, b, c in ev:
-                if kind == 1:
-                    s.add_imu(t, a)
-                elif kind == 2:
-                    s.add_pose(t, a, b, c)
-                else:
-                    s.add_command(t, a, b, 0.0)
-                steps += [u.step_s for u in s.poll(0.0)]
-            steps += [u.step_s for u in s.poll(1e9)]
+            steps += [u.step_s for u in s.replay(log)]
     return steps, len(s.predictor.classifications)
 
 

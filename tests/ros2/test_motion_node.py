@@ -106,41 +106,16 @@ def _cov3(c6):
 
 # ------------------------------------------------------------------ without the middleware
 
-def _bag_events(bag):
-    from terragp._geometry import yaw_from_quaternion
-
-    log = read_drive_log(bag, require_odometry=False)
-    ev = [(int(t), 1, ("imu", float(a))) for t, a in
-          zip(log.imu.stamp_ns, log.imu.linear_acceleration[:, 2], strict=True)]
-    yaw = yaw_from_quaternion(log.pose.orientation)
-    ev += [(int(t), 2, ("pose", float(p[0]), float(p[1]), float(y))) for t, p, y in
-           zip(log.pose.stamp_ns, log.pose.position, yaw, strict=True)]
-    ev += [(int(t), 0, ("cmd", float(v), float(w))) for t, v, w in
-           zip(log.commands.stamp_ns, log.commands.linear_x, log.commands.angular_z,
-               strict=True)]
-    return sorted(ev, key=lambda e: (e[0], e[1]))  # a command before the IMU of its stamp
-
-
-def _replay(stream, events):
-    ups = []
+def _replay(stream, bag):
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for t, _, e in events:
-            if e[0] == "imu":
-                stream.add_imu(t, e[1])
-            elif e[0] == "pose":
-                stream.add_pose(t, *e[1:])
-            else:
-                stream.add_command(t, e[1], e[2], 0.0)
-            ups += stream.poll(0.0)  # no time passes: only complete inputs release a command
-        ups += stream.poll(1e9)
-    return ups
+        warnings.simplefilter("ignore")  # out of the small model's training range
+        return stream.replay(read_drive_log(bag, require_odometry=False))
 
 
 def test_stream_matches_motion_predict(drive):
     stamps, mean, cov, applied = _offline(drive["rows"])
     mm = load_motion_model(drive["model"])
-    ups = _replay(MotionStream(mm, horizon_s=HORIZON_S), _bag_events(drive["bag"]))
+    ups = _replay(MotionStream(mm, horizon_s=HORIZON_S), drive["bag"])
     assert [u.stamp_ns for u in ups] == stamps.tolist()
     got = np.array([u.path_mean[0] for u in ups])
     np.testing.assert_allclose(got, mean, rtol=0, atol=1e-9)
@@ -165,8 +140,7 @@ def test_stream_anchor_pose_starts_at_the_odometry(drive):
     from terragp._geometry import yaw_from_quaternion
 
     mm = load_motion_model(drive["model"])
-    ups = _replay(MotionStream(mm, horizon_s=HORIZON_S, anchor="pose"),
-                  _bag_events(drive["bag"]))
+    ups = _replay(MotionStream(mm, horizon_s=HORIZON_S, anchor="pose"), drive["bag"])
     log = read_drive_log(drive["bag"])
     t = log.pose.stamp_ns
     u = ups[20]
@@ -357,7 +331,9 @@ def test_node_on_dds_matches_motion_predict(drive, ros_env):
     summary = json.loads(err.strip().splitlines()[-1])
     assert summary["n_updates"] == stamps.size and summary["dropped_commands"] == 0
     # every IMU sample arrived (a lost one splits the 128-sample windows: other classifications)
-    assert summary["imu_gaps"] == 0 and summary["imu_samples"] == 100 * 15, summary
+    imu_stamps = read_drive_log(drive["bag"], require_odometry=False).imu.stamp_ns
+    assert summary["imu_gaps"] == 0, summary  # those after the last command may be in flight
+    assert summary["imu_samples"] >= int(np.sum(imu_stamps <= stamps[-1])), summary
     got_stamps = [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in bus.paths]
     assert got_stamps == stamps.tolist()
     from terragp._geometry import yaw_from_quaternion

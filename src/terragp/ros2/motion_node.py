@@ -52,6 +52,7 @@ import numpy as np
 from terragp.config import Config, as_config
 from terragp.errors import InputError, TerragpError
 from terragp.filters import ukf
+from terragp.logs import DriveLog
 from terragp.motion.model_file import MotionModel, load_motion_model
 from terragp.motion.pipeline import DynamicPredictor, initial_pose_state
 
@@ -257,6 +258,36 @@ class MotionStream:
             stamp, v, omega, arrival = self._cmds.popleft()
             out.append(self._process(stamp, v, omega, now_s - arrival))
         return out
+
+    def replay(self, log: DriveLog) -> list[MotionUpdate]:
+        """What the node publishes for a drive: its IMU, odometry (where ``log.meta``
+        says it has one) and commands fed in stamp order (at equal stamps the command first, as
+        it may arrive before the IMU of its stamp), each command released as soon as its inputs
+        are complete, as on the robot but without waiting."""
+        from terragp._geometry import yaw_from_quaternion
+
+        az = np.asarray(log.imu.linear_acceleration, dtype=float)[:, 2]
+        ev: list[tuple[int, int, float, float, float]] = [
+            (int(t), 1, float(a), 0.0, 0.0) for t, a in
+            zip(np.asarray(log.imu.stamp_ns), az, strict=True)]
+        if log.meta.get("odometry", True):
+            yaw = yaw_from_quaternion(np.asarray(log.pose.orientation, dtype=float))
+            ev += [(int(t), 2, float(p[0]), float(p[1]), float(y)) for t, p, y in
+                   zip(np.asarray(log.pose.stamp_ns), log.pose.position, yaw, strict=True)]
+        c = log.commands
+        ev += [(int(t), 0, float(v), float(w), 0.0) for t, v, w in
+               zip(np.asarray(c.stamp_ns), c.linear_x, c.angular_z, strict=True)]
+        ev.sort(key=lambda e: (e[0], e[1]))
+        out: list[MotionUpdate] = []
+        for t, kind, a, b, w in ev:
+            if kind == 1:
+                self.add_imu(t, a)
+            elif kind == 2:
+                self.add_pose(t, a, b, w)
+            else:
+                self.add_command(t, a, b, 0.0)
+            out += self.poll(0.0)  # no time passes: a command goes once its inputs are in
+        return out + self.poll(math.inf)
 
     @property
     def last_imu_ns(self) -> int | None:
