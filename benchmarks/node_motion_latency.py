@@ -73,6 +73,66 @@ def _offline_steps(bag: str, model, horizon: float, anchor: str, repeats: int
     return steps, len(s.predictor.classifications)
 
 
+def _draw(png: str, shown: dict, log, horizon: float) -> None:
+    """An RViz-like view drawn from the received messages: the predicted paths (every sixth),
+    the 2-sigma ellipses of the predicted poses at the horizon, the odometry; and the terrain
+    belief of /terragp/terrain over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Ellipse
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5.2), gridspec_kw={"width_ratios": [1.3, 1]})
+    fig.patch.set_facecolor("#303030")
+    for a in (ax, bx):
+        a.set_facecolor("#303030")
+        a.tick_params(colors="#cccccc")
+        for sp in a.spines.values():
+            sp.set_color("#777777")
+    ax.grid(color="#4a4a4a", lw=0.6)
+    ax.plot(log.pose.position[:, 0], log.pose.position[:, 1], color="#9e9e9e", lw=1.2,
+            label="/odom (the drive)")
+    for i, msg in enumerate(shown["path"]):
+        if i % 6:
+            continue
+        xy = np.array([[p.pose.position.x, p.pose.position.y] for p in msg.poses])
+        ax.plot(xy[:, 0], xy[:, 1], color="#38d430", lw=1.6,
+                label="/terragp/predicted_path" if i == 0 else None)
+        ax.plot(xy[0, 0], xy[0, 1], "o", color="#38d430", ms=3)
+        pose = shown["pose"][i] if i < len(shown["pose"]) else None
+        if pose is not None:
+            c = np.asarray(pose.pose.covariance, dtype=float).reshape(6, 6)[:2, :2]
+            w, v = np.linalg.eigh(c)
+            ang = float(np.degrees(np.arctan2(v[1, 1], v[0, 1])))
+            ax.add_patch(Ellipse((pose.pose.pose.position.x, pose.pose.pose.position.y),
+                                 4 * np.sqrt(max(w[1], 0)), 4 * np.sqrt(max(w[0], 0)), angle=ang,
+                                 fill=False, color="#ff55ff", lw=1.0,
+                                 label="/terragp/predicted_pose (2 sigma)" if i == 0 else None))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x in odom (m)", color="#cccccc")
+    ax.set_ylabel("y in odom (m)", color="#cccccc")
+    ax.set_title(f"look-ahead {horizon:g} s at each command (every 6th drawn)", color="#eeeeee")
+    ax.legend(loc="best", fontsize=8, facecolor="#404040", labelcolor="#eeeeee")
+    msgs = shown["terrain"]
+    if msgs:
+        t0 = msgs[0]["stamp_ns"]
+        t = np.array([(m["stamp_ns"] - t0) * 1e-9 for m in msgs])
+        names = list(msgs[0]["belief"])
+        B = np.array([[m["belief"][k] for k in names] for m in msgs])
+        bx.stackplot(t, B.T, labels=names, colors=["#4e79a7", "#f28e2b", "#59a14f", "#e15759",
+                                                   "#b07aa1"][:len(names)], alpha=0.9)
+        bx.set_xlim(t[0], t[-1])
+        bx.set_ylim(0, 1)
+        bx.set_xlabel("time since the first command (s)", color="#cccccc")
+        bx.set_ylabel("belief", color="#cccccc")
+        bx.set_title("/terragp/terrain: the Bayes filter's belief", color="#eeeeee")
+        bx.legend(loc="lower left", fontsize=8, facecolor="#404040", labelcolor="#eeeeee")
+    fig.tight_layout()
+    fig.savefig(png, dpi=110, facecolor=fig.get_facecolor())
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -84,6 +144,8 @@ def main(argv=None) -> int:
                     help="commands of the test drive (default 190, the paper's; 60 --quick)")
     ap.add_argument("--anchor", default="open_loop", choices=["open_loop", "pose"])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--figure", default=None, metavar="PNG",
+                    help="also draw what RViz/Foxglove would show, from the received messages")
     args = ap.parse_args(argv)
     try:
         import rclpy
@@ -129,6 +191,15 @@ def main(argv=None) -> int:
                 time.perf_counter()
 
         sub = node.create_subscription(PathMsg, "/terragp/predicted_path", on_path, 100)
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+        from std_msgs.msg import String
+
+        shown: dict[str, list] = {"path": [], "pose": [], "terrain": []}
+        node.create_subscription(PathMsg, "/terragp/predicted_path", shown["path"].append, 100)
+        node.create_subscription(PoseWithCovarianceStamped, "/terragp/predicted_pose",
+                                 shown["pose"].append, 100)
+        node.create_subscription(String, "/terragp/terrain",
+                                 lambda m: shown["terrain"].append(json.loads(m.data)), 100)
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
         stop = threading.Event()
@@ -179,6 +250,10 @@ def main(argv=None) -> int:
         th.join(5)
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+        if args.figure:
+            from terragp.io import read_drive_log
+
+            _draw(args.figure, shown, read_drive_log(sim["test"]), args.horizon)
     summary = json.loads(err.strip().splitlines()[-1])
     e2e = [received[k] - sent[k] for k in sent if k in received]
     off = _q(offline)

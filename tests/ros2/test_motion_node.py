@@ -136,6 +136,25 @@ def test_stream_matches_motion_predict(drive):
     assert all(b > a for a, b in zip(tr, tr[1:], strict=False))
 
 
+def test_lookahead_first_step_is_the_next_commands_step(drive):
+    from terragp.motion.pipeline import DynamicPredictor
+
+    mm = load_motion_model(drive["model"])
+    p = DynamicPredictor(mm.classifier, mm.velocity, tau_mps=mm.tau_mps)
+    with pytest.raises(InputError, match="add_command first"):
+        p.lookahead(3, 0.3)
+    p.add_command(0, 0.4, 0.5)
+    p.add_command(300_000_000, 0.6, 0.7)
+    mean, cov = p.lookahead(4, 0.25)
+    assert mean.shape == (5, 5) and cov.shape == (5, 5, 5)
+    np.testing.assert_array_equal(mean[0], p.state.mean)  # the predictor is unchanged
+    p.add_command(550_000_000, 0.9, 0.9)  # 0.25 s later: the step look-ahead made first
+    np.testing.assert_allclose(p.state.mean, mean[1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(p.state.cov, cov[1], rtol=0, atol=1e-12)
+    with pytest.raises(InputError, match="dt_s"):
+        p.lookahead(1, 0.0)
+
+
 def test_stream_anchor_pose_starts_at_the_odometry(drive):
     from terragp._geometry import yaw_from_quaternion
 

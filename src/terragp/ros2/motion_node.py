@@ -569,11 +569,11 @@ class _LiveMotion:
         if topics["imu"] is not None:
             self._expected[topics["imu"]] = ("sensor_msgs/msg/Imu",)
             node.create_subscription(_msg_class("sensor_msgs/msg/Imu"), topics["imu"],
-                                     self._on_imu, _qos(rqos, 200, sensor=True))
+                                     self._on_imu, _qos(rqos, 1000, sensor=True))
         if topics["odometry"] is not None:
             self._expected[topics["odometry"]] = ("nav_msgs/msg/Odometry",)
             node.create_subscription(_msg_class("nav_msgs/msg/Odometry"), topics["odometry"],
-                                     self._on_pose, _qos(rqos, 50, sensor=True))
+                                     self._on_pose, _qos(rqos, 200, sensor=True))
         cmd_topic = str(topics["cmd"])
         self._expected[cmd_topic] = (tuple(mc.COMMAND_TYPES.values()) if command_type == "auto"
                                      else (mc.COMMAND_TYPES[command_type],))
