@@ -190,6 +190,18 @@ def test_stream_waits_for_the_imu_then_times_out(drive):
     assert s.counters.dropped_commands == 2 and s.pending() == 0
 
 
+def test_stream_restarts_when_the_bag_plays_again(drive):
+    mm = load_motion_model(drive["model"])
+    log = read_drive_log(drive["bag"], require_odometry=False)
+    s = MotionStream(mm, horizon_s=HORIZON_S)
+    first = _replay(s, drive["bag"])
+    again = _replay(s, drive["bag"])  # time jumps back 15 s: a new drive, not dropped messages
+    assert s.counters.restarts == 1 and s.counters.dropped_commands == 0
+    assert len(again) == len(first) == log.commands.stamp_ns.size
+    np.testing.assert_array_equal(np.array([u.path_mean for u in again]),
+                                  np.array([u.path_mean for u in first]))
+
+
 def test_stream_refuses_bad_settings(drive):
     mm = load_motion_model(drive["model"])
     with pytest.raises(InputError, match="anchor"):

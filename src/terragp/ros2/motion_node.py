@@ -30,7 +30,9 @@ Ordering. The offline replay feeds every IMU sample stamped at or before a comma
 command. Live, the two topics arrive independently, so :class:`MotionStream` holds the IMU
 samples and processes a command once the IMU (and, where a pose is needed, the odometry) has
 passed its stamp, or ``sync_timeout_s`` after it arrived: the same inputs in the same order
-give the same outputs as offline, at the cost of at most one IMU period of waiting.
+give the same outputs as offline, at the cost of at most one IMU period of waiting. A stamp
+more than :data:`RESTART_JUMP_S` before the newest of its topic (a bag played again) starts a
+new drive: a fresh predictor, standing at the next first pose.
 
 :class:`MotionStream` is pure Python (no rclpy); :func:`run_motion_node` wraps it in a node;
 :func:`add_motion_parser` adds ``motion`` to a ``terragp node`` command group.
@@ -43,7 +45,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +62,7 @@ __all__ = [
     "ANCHORS",
     "DEFAULT_HORIZON_S",
     "OUTPUT_TOPICS",
+    "RESTART_JUMP_S",
     "ROS2_MISSING",
     "MotionStream",
     "MotionUpdate",
@@ -80,6 +83,8 @@ ROS2_MISSING = ('terragp node needs ROS 2\'s Python packages (rclpy and the mess
 _N_PERIODS = 10  # command intervals whose median is the look-ahead period
 _MAX_IMU_BUFFER = 200_000  # samples held before the first command (33 min at 100 Hz)
 _MAX_POSES = 400
+#: A stamp this far (s) before the newest of its topic starts a new drive (a bag looped).
+RESTART_JUMP_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -144,7 +149,7 @@ class _Counters:
     dropped_imu: int = 0
     dropped_poses: int = 0
     timed_out: int = 0
-    extra: dict[str, int] = field(default_factory=dict)
+    restarts: int = 0
 
 
 class MotionStream:
@@ -199,9 +204,16 @@ class MotionStream:
         self.sync_timeout_s = float(sync_timeout_s)
         self.use_imu, self.use_pose = bool(use_imu), bool(use_pose)
         self.command_period_s = command_period_s
-        self.predictor = DynamicPredictor(model.classifier, model.velocity, tau_mps=model.tau_mps,
-                                          initial_terrain=initial_terrain)
+        self.initial_terrain = initial_terrain
+        self.counters = _Counters()
+        self._restart()
         self.classes = tuple(self.predictor.classes)
+
+    def _restart(self) -> None:
+        """A new drive: a fresh predictor (standing, the prior belief) and empty buffers."""
+        m = self.model
+        self.predictor = DynamicPredictor(m.classifier, m.velocity, tau_mps=m.tau_mps,
+                                          initial_terrain=self.initial_terrain)
         self._imu: deque[tuple[int, float]] = deque()
         self._imu_last: int | None = None  # the newest IMU stamp received
         self._poses: deque[tuple[int, float, float, float]] = deque(maxlen=_MAX_POSES)
@@ -209,11 +221,21 @@ class MotionStream:
         self._last_cmd: int | None = None  # the newest command stamp accepted
         self._stamps: deque[int] = deque(maxlen=_N_PERIODS + 1)
         self._started = False
-        self.counters = _Counters()
+
+    def _jumped_back(self, stamp_ns: int, last: int | None) -> bool:
+        """Time went back more than :data:`RESTART_JUMP_S` (a bag played again, ``--loop``):
+        restart (counted) and take the message."""
+        if last is not None and stamp_ns < last - RESTART_JUMP_S * 1e9:
+            self.counters.restarts += 1
+            self._restart()
+            return True
+        return False
 
     # -- inputs --------------------------------------------------------------------------
     def add_imu(self, stamp_ns: int, az: float) -> None:
-        """One IMU sample; one stamped at or before the newest one is dropped (counted)."""
+        """One IMU sample; one stamped at or before the newest one is dropped (counted),
+        unless time went back over :data:`RESTART_JUMP_S`: then the stream restarts."""
+        self._jumped_back(stamp_ns, self._imu_last)
         if self._imu_last is not None and stamp_ns <= self._imu_last:
             self.counters.dropped_imu += 1
             return
@@ -224,7 +246,9 @@ class MotionStream:
             self._imu.popleft()
 
     def add_pose(self, stamp_ns: int, x: float, y: float, yaw: float) -> None:
-        """One measured pose in the odometry frame; out-of-order ones are dropped (counted)."""
+        """One measured pose in the odometry frame; out-of-order ones are dropped (counted);
+        a jump back restarts, as for the IMU."""
+        self._jumped_back(stamp_ns, self._poses[-1][0] if self._poses else None)
         if self._poses and stamp_ns <= self._poses[-1][0]:
             self.counters.dropped_poses += 1
             return
@@ -233,7 +257,8 @@ class MotionStream:
     def add_command(self, stamp_ns: int, v: float, omega: float, arrival_s: float) -> None:
         """One command ``(v, omega)``, arrived at ``arrival_s`` (a monotonic clock, as
         :meth:`poll`'s). A repeated, older or non-finite command is dropped (counted), as the
-        offline replay drops repeated stamps."""
+        offline replay drops repeated stamps; a jump back restarts, as for the IMU."""
+        self._jumped_back(stamp_ns, self._last_cmd)
         if not (math.isfinite(v) and math.isfinite(omega)) or (
                 self._last_cmd is not None and stamp_ns <= self._last_cmd):
             self.counters.dropped_commands += 1
@@ -697,7 +722,8 @@ class _LiveMotion:
                 "imu_gaps": int(self.stream.predictor.n_gaps),
                 "dropped_commands": c.dropped_commands,
                 "dropped_imu": c.dropped_imu, "dropped_poses": c.dropped_poses,
-                "timed_out": c.timed_out, "step_ms": _quantiles_ms(self.step_s),
+                "timed_out": c.timed_out, "restarts": c.restarts,
+                "step_ms": _quantiles_ms(self.step_s),
                 "publish_ms": _quantiles_ms(self.publish_s)}
 
 
