@@ -12,7 +12,9 @@ in the same order, float64 all the way through DDS), so the path's first pose at
 equals the offline prediction's row to 1e-9 (the start pose is interpolated by other code, a
 rounding's difference); its second pose, one measured command period later, equals the next
 row to 1e-6 m: the simulated periods alternate 333 333 333 and 333 333 334 ns, the look-ahead
-uses their median.
+uses their median. The pose at the horizon (``-p horizon_s:=2.0`` overriding ``--horizon``: 6
+steps) equals the in-process stream's to 1e-9, its covariance to 1e-12 in the x, y, yaw entries
+of the 6 x 6.
 """
 
 from __future__ import annotations
@@ -264,6 +266,7 @@ class _Bus:
     context spun in a thread."""
 
     def __init__(self, rclpy):
+        from geometry_msgs.msg import PoseWithCovarianceStamped
         from nav_msgs.msg import Path as PathMsg
         from std_msgs.msg import String
 
@@ -271,12 +274,14 @@ class _Bus:
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx)
         self.node = rclpy.create_node("terragp_test_motion", context=self.ctx)
-        self.terrain, self.paths = [], []
+        self.terrain, self.paths, self.poses = [], [], []
         self.subs = [
             self.node.create_subscription(String, "/terragp/terrain",
                                           lambda m: self.terrain.append(json.loads(m.data)), 100),
             self.node.create_subscription(PathMsg, "/terragp/predicted_path",
-                                          self.paths.append, 100)]
+                                          self.paths.append, 100),
+            self.node.create_subscription(PoseWithCovarianceStamped, "/terragp/predicted_pose",
+                                          self.poses.append, 100)]
         from rclpy.executors import SingleThreadedExecutor
 
         self.ex = SingleThreadedExecutor(context=self.ctx)
@@ -339,7 +344,9 @@ def _play(bag, pubs, rate):
 def test_node_on_dds_matches_motion_predict(drive, ros_env):
     rclpy = require_rclpy()
     stamps, mean, cov, applied = _offline(drive["rows"])
-    proc = _start_node(ros_env, drive["model"], "--ros-args", "-p", "sync_timeout_s:=0.2")
+    # the ROS parameter overrides --horizon 1.0: 2 s = 6 steps of 1/3 s
+    proc = _start_node(ros_env, drive["model"], "--ros-args", "-p", "sync_timeout_s:=0.2",
+                       "-p", "horizon_s:=2.0")
     bus = _Bus(rclpy)
     try:
         pubs = bus.publishers({"/cmd_vel": "geometry_msgs/msg/TwistStamped",
@@ -350,7 +357,7 @@ def test_node_on_dds_matches_motion_predict(drive, ros_env):
         bus.wait(lambda: all(s.get_publisher_count() >= 1 for s in bus.subs),
                  "the node's publishers", proc)
         _play(drive["bag"], pubs, RATE)
-        bus.wait(lambda: len(bus.paths) >= stamps.size and len(bus.terrain) >= stamps.size,
+        bus.wait(lambda: min(len(bus.paths), len(bus.terrain), len(bus.poses)) >= stamps.size,
                  f"{stamps.size} predicted paths", proc, timeout=15.0)
     finally:
         proc.send_signal(2)  # Ctrl-C: the node stops and prints its summary
@@ -386,6 +393,19 @@ def test_node_on_dds_matches_motion_predict(drive, ros_env):
     np.testing.assert_allclose(got, beliefs, atol=1e-12)
     assert [m["applied"] for m in bus.terrain[:-1]] == applied
     assert bus.terrain[-1]["n_classifications"] == n_class >= 1
+    # the horizon: 6 steps; the pose there with its x, y, yaw covariance, as the stream computes
+    # it in this process (whose first two poses are the offline rows, above)
+    assert all(len(p.poses) == 7 for p in bus.paths[3:])
+    ups = _replay(MotionStream(load_motion_model(drive["model"]), horizon_s=2.0), drive["bag"])
+    assert [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in bus.poses] == \
+        [int(u.path_stamp_ns[-1]) for u in ups]
+    np.testing.assert_allclose(np.array([xyt(p.pose.pose) for p in bus.poses]),
+                               np.array([u.path_mean[-1] for u in ups]), rtol=0, atol=1e-9)
+    C = np.array([np.asarray(p.pose.covariance).reshape(6, 6) for p in bus.poses])
+    idx = [0, 1, 5]  # x, y, yaw in the ROS order (x, y, z, roll, pitch, yaw)
+    np.testing.assert_allclose(C[:, idx][:, :, idx], np.array([u.path_cov[-1] for u in ups]),
+                               rtol=0, atol=1e-12)
+    assert not C[:, [2, 3, 4]].any() and not C[:, :, [2, 3, 4]].any()
 
 
 @needs_rclpy
