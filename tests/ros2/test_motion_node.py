@@ -214,6 +214,18 @@ def test_stream_refuses_bad_settings(drive):
         MotionStream(mm, initial_terrain="ice")
 
 
+def test_ros_parameters_take_their_defaults_type():
+    from terragp.ros2.motion_node import _coerce
+
+    assert _coerce("horizon_s", 2, 3.0) == 2.0 and isinstance(_coerce("horizon_s", 2, 3.0), float)
+    assert _coerce("topics.cmd", "/cmd", "/cmd_vel") == "/cmd"
+    assert _coerce("timing.use_header_stamps", False, True) is False
+    with pytest.raises(InputError, match="horizon_s must be a number, got 'far'"):
+        _coerce("horizon_s", "far", 3.0)
+    with pytest.raises(InputError, match="true or false"):
+        _coerce("timing.use_header_stamps", 1, True)
+
+
 def test_missing_wheels_say_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "rclpy", None)  # import rclpy raises ImportError
     with pytest.raises(InputError, match=r'pip install "terragp\[ros2\]"'):
@@ -346,7 +358,7 @@ def test_node_on_dds_matches_motion_predict(drive, ros_env):
     stamps, mean, cov, applied = _offline(drive["rows"])
     # the ROS parameter overrides --horizon 1.0: 2 s = 6 steps of 1/3 s
     proc = _start_node(ros_env, drive["model"], "--ros-args", "-p", "sync_timeout_s:=0.2",
-                       "-p", "horizon_s:=2.0")
+                       "-p", "horizon_s:=2")  # an integer to ROS: taken as 2.0
     bus = _Bus(rclpy)
     try:
         pubs = bus.publishers({"/cmd_vel": "geometry_msgs/msg/TwistStamped",

@@ -412,9 +412,9 @@ def require_rclpy() -> Any:
     return rclpy
 
 
-#: ROS parameters of the node (name -> default); ``topics.*`` "" means absent (null).
 def _parameters(cfg: Config, model_path: str, horizon_s: float, anchor: str,
                 initial_terrain: str | None) -> dict[str, Any]:
+    """The node's ROS parameters (name -> default); ``topics.*`` ``''`` means absent."""
     tp = cfg.topics
     return {
         "model": model_path, "horizon_s": float(horizon_s), "anchor": anchor,
@@ -429,6 +429,21 @@ def _parameters(cfg: Config, model_path: str, horizon_s: float, anchor: str,
     }
 
 
+def _coerce(name: str, value: Any, default: Any) -> Any:
+    """A ROS parameter's value as its default's type (``-p horizon_s:=2`` is an integer to
+    ROS), or :class:`InputError` naming it."""
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+    elif isinstance(default, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif isinstance(value, (str, int, float)) and not isinstance(value, bool):
+        return str(value)
+    kind = {bool: "true or false", float: "a number"}.get(type(default), "a string")
+    raise InputError(f"ROS parameter {name} must be {kind}, got {value!r}")
+
+
 def _msg_class(type_name: str) -> Any:
     """The rclpy message class of ``pkg/msg/Name``."""
     import importlib
@@ -438,6 +453,8 @@ def _msg_class(type_name: str) -> Any:
 
 
 def _qos(rclpy_qos: Any, depth: int, sensor: bool, latched: bool = False) -> Any:
+    """Sensor-data QoS (best effort, volatile, keep last ``depth``), or reliable (transient
+    local with ``latched``: a late subscriber gets the last message)."""
     q = rclpy_qos
     if sensor:  # best effort: takes reliable and best-effort publishers alike
         return q.QoSProfile(depth=depth, reliability=q.ReliabilityPolicy.BEST_EFFORT,
@@ -505,7 +522,11 @@ def run_motion_node(model: str | Path | MotionModel | None = None, *,
     node = Node(node_name, context=context)
     try:
         params = _parameters(cfg, model_path, horizon_s, anchor, initial_terrain)
-        values = {k: node.declare_parameter(k, v).value for k, v in params.items()}
+        from rcl_interfaces.msg import ParameterDescriptor
+
+        any_type = ParameterDescriptor(dynamic_typing=True)
+        values = {k: _coerce(k, node.declare_parameter(k, v, any_type).value, v)
+                  for k, v in params.items()}
         if isinstance(model, MotionModel) and values["model"] == "":
             mm = model
         elif values["model"]:
