@@ -42,7 +42,7 @@ import numpy as np
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 _RUNNER = """
 import argparse, sys
-from terragp.ros2.motion_node import add_motion_parser
+from terragp.cli.node_motion import add_motion_parser
 p = argparse.ArgumentParser()
 add_motion_parser(p.add_subparsers())
 a = p.parse_args(sys.argv[1:])

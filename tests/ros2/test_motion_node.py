@@ -232,10 +232,19 @@ def test_missing_wheels_say_how_to_install(monkeypatch):
         require_rclpy()
 
 
+def test_cli_defaults_are_the_nodes():
+    from terragp.cli import node_motion
+    from terragp.ros2 import motion_node
+
+    assert node_motion._HORIZON_S == motion_node.DEFAULT_HORIZON_S
+    assert node_motion._ANCHORS == motion_node.ANCHORS
+    assert tuple(motion_node.OUTPUT_TOPICS.values()) == node_motion._OUTPUTS
+
+
 def test_cli_missing_model_is_clear(tmp_path):
     import argparse
 
-    from terragp.ros2.motion_node import add_motion_parser
+    from terragp.cli.node_motion import add_motion_parser
 
     p = argparse.ArgumentParser()
     add_motion_parser(p.add_subparsers())
@@ -250,7 +259,7 @@ def test_cli_missing_model_is_clear(tmp_path):
 
 _RUNNER = """
 import argparse, sys
-from terragp.ros2.motion_node import add_motion_parser
+from terragp.cli.node_motion import add_motion_parser
 p = argparse.ArgumentParser()
 add_motion_parser(p.add_subparsers())
 a = p.parse_args(sys.argv[1:])

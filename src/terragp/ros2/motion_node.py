@@ -35,12 +35,12 @@ more than :data:`RESTART_JUMP_S` before the newest of its topic (a bag played ag
 new drive: a fresh predictor, standing at the next first pose.
 
 :class:`MotionStream` is pure Python (no rclpy); :func:`run_motion_node` wraps it in a node;
-:func:`add_motion_parser` adds ``motion`` to a ``terragp node`` command group.
+:func:`terragp.cli.node_motion.add_motion_parser` adds ``motion`` to a ``terragp node`` command
+group.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 from collections import deque
@@ -66,7 +66,6 @@ __all__ = [
     "ROS2_MISSING",
     "MotionStream",
     "MotionUpdate",
-    "add_motion_parser",
     "require_rclpy",
     "run_motion_node",
 ]
@@ -746,59 +745,3 @@ class _LiveMotion:
                 "timed_out": c.timed_out, "restarts": c.restarts,
                 "step_ms": _quantiles_ms(self.step_s),
                 "publish_ms": _quantiles_ms(self.publish_s)}
-
-
-# -------------------------------------------------------------------------------------- CLI
-
-def add_motion_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``motion`` to a ``terragp node`` command group (``func`` is set)."""
-    p = subparsers.add_parser(
-        "motion", help="seed 001's Algorithm 1 live: terrain belief and predicted path",
-        description="Subscribe to the commands (geometry_msgs/Twist or TwistStamped, "
-        "topics.cmd), the IMU (sensor_msgs/Imu, topics.imu) and the odometry "
-        "(nav_msgs/Odometry, topics.odometry); at each command publish the terrain belief "
-        f"({OUTPUT_TOPICS['terrain']}, JSON), the predicted path ({OUTPUT_TOPICS['predicted_path']}"
-        f", nav_msgs/Path) and the pose at the horizon ({OUTPUT_TOPICS['predicted_pose']}, "
-        "PoseWithCovarianceStamped). ROS parameters (--ros-args -p name:=value) override the "
-        "options: model, horizon_s, anchor, sync_timeout_s, command_period_s, initial_terrain, "
-        "topics.cmd, topics.imu, topics.odometry ('' = absent), motion.command_type, "
-        "timing.use_header_stamps, frames.odom, output.terrain, output.predicted_path, "
-        "output.predicted_pose. Needs pip install \"terragp[ros2]\".")
-    p.add_argument("--model", default=None, metavar="MODEL",
-                   help="a model file of `terragp motion train`")
-    p.add_argument("--config", default=None, metavar="FILE", help="a terragp YAML config")
-    p.add_argument("--horizon", type=float, default=DEFAULT_HORIZON_S, metavar="S",
-                   help=f"look-ahead in seconds (default {DEFAULT_HORIZON_S:g})")
-    p.add_argument("--anchor", choices=ANCHORS, default="open_loop",
-                   help="start of the look-ahead: the open-loop belief, as `motion predict` "
-                   "(default), or the measured pose at each command")
-    p.add_argument("--initial-terrain", default=None, metavar="TERRAIN",
-                   help="model applied before the first classification (default: the "
-                   "mixture of all terrain models weighted by the classifier's prior)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S seconds (default: until Ctrl-C)")
-    p.add_argument("--ros-args", dest="ros_args", nargs=argparse.REMAINDER, default=[],
-                   help="ROS arguments (-p name:=value, remappings), last on the line")
-    p.set_defaults(func=_run_motion_cli)
-    return p
-
-
-def _run_motion_cli(args: argparse.Namespace) -> int:
-    import json
-    import sys
-
-    from terragp.config import load_config
-
-    cfg = load_config(args.config) if args.config else None
-    if args.model is not None and not Path(args.model).exists():
-        raise InputError(f"--model {args.model}: no such file; train one with "
-                         "`terragp motion train`")
-    mm = load_motion_model(args.model) if args.model else None  # checked before rclpy starts
-    try:
-        result = run_motion_node(mm, config=cfg, horizon_s=args.horizon, anchor=args.anchor,
-                                 initial_terrain=args.initial_terrain, ros_args=args.ros_args,
-                                 duration_s=args.duration)
-    except KeyboardInterrupt:
-        return 0
-    print(json.dumps(result, allow_nan=False), file=sys.stderr)
-    return 0
