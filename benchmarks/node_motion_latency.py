@@ -19,8 +19,9 @@ process without the middleware (:class:`terragp.ros2.motion_node.MotionStream`, 
 stamp order), with the ratio of the node's step to it.
 
 Run: ``python benchmarks/node_motion_latency.py [--quick] [--rate 4] [--horizon 3]
-[--positions 190] [--anchor open_loop|pose]``. Needs the ``[ros2]`` extra. Prints a table and a
-JSON line.
+[--positions 190] [--anchor open_loop|pose] [--figure PNG]``. Needs the ``[ros2]`` extra. Prints
+a table and a JSON line. The player here is its own (not :func:`terragp.ros2.bag_play.play_bag`):
+it notes when it publishes each command, for the end-to-end figure.
 """
 
 from __future__ import annotations
@@ -40,16 +41,6 @@ from pathlib import Path
 import numpy as np
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
-_RUNNER = """
-import argparse, sys
-from terragp.cli.node_motion import add_motion_parser
-p = argparse.ArgumentParser()
-add_motion_parser(p.add_subparsers())
-a = p.parse_args(sys.argv[1:])
-sys.exit(a.func(a))
-"""
-
-
 def _q(values) -> dict:
     a = np.asarray(values, dtype=float) * 1e3
     return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
@@ -178,8 +169,9 @@ def main(argv=None) -> int:
                                                   args.anchor, 3)
 
         proc = subprocess.Popen(
-            [sys.executable, "-c", _RUNNER, "motion", "--model", str(d / "motion.npz"),
-             "--horizon", str(args.horizon), "--anchor", args.anchor, "--duration", "600"],
+            [sys.executable, "-m", "terragp.cli", "node", "motion", "--model",
+             str(d / "motion.npz"), "--horizon-s", str(args.horizon), "--anchor", args.anchor,
+             "--duration-s", "600", "--json"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         ctx = rclpy.Context()
         rclpy.init(context=ctx)
@@ -245,7 +237,7 @@ def main(argv=None) -> int:
         while len(received) < len(sent) and time.monotonic() < t_wait:
             time.sleep(0.05)
         proc.send_signal(2)
-        _, err = proc.communicate(timeout=30)
+        out_text, _ = proc.communicate(timeout=30)
         stop.set()
         th.join(5)
         node.destroy_node()
@@ -254,7 +246,7 @@ def main(argv=None) -> int:
             from terragp.io import read_drive_log
 
             _draw(args.figure, shown, read_drive_log(sim["test"]), args.horizon)
-    summary = json.loads(err.strip().splitlines()[-1])
+    summary = json.loads(out_text)
     e2e = [received[k] - sent[k] for k in sent if k in received]
     off = _q(offline)
     out = {

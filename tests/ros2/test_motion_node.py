@@ -23,10 +23,8 @@ import csv
 import importlib.util
 import json
 import os
-import random
 import subprocess
 import sys
-import threading
 import time
 import warnings
 from pathlib import Path
@@ -41,7 +39,7 @@ from terragp.motion.model_file import load_motion_model
 from terragp.motion.pipeline import run_dynamic
 from terragp.motion.prediction import predict_motion_from_bag
 from terragp.motion.training import parse_bag_terrain, train_motion_from_bags
-from terragp.ros2.motion_node import MotionStream, require_rclpy
+from terragp.ros2.motion_node import MotionStream
 from terragp.sim.drive_bags import simulate_drive_bags
 
 HAVE_RCLPY = importlib.util.find_spec("rclpy") is not None
@@ -226,108 +224,88 @@ def test_ros_parameters_take_their_defaults_type():
         _coerce("timing.use_header_stamps", 1, True)
 
 
-def test_missing_wheels_say_how_to_install(monkeypatch):
-    monkeypatch.setitem(sys.modules, "rclpy", None)  # import rclpy raises ImportError
-    with pytest.raises(InputError, match=r'pip install "terragp\[ros2\]"'):
-        require_rclpy()
+_HIDE_RCLPY = """
+import sys
+class _NoRclpy:
+    def find_spec(self, name, path=None, target=None):
+        if name == "rclpy" or name.startswith("rclpy."):
+            raise ImportError("No module named 'rclpy'", name="rclpy")
+        return None
+sys.meta_path.insert(0, _NoRclpy())
+from terragp.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_node_motion_without_the_wheels_names_the_extra(drive):
+    env = dict(os.environ, PYTHONPATH=SRC, TERRAGP_NO_PROGRESS="1")
+    r = subprocess.run([sys.executable, "-c", _HIDE_RCLPY, "node", "motion", "--model",
+                        str(drive["model"])], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert r.returncode == 2
+    assert 'pip install "terragp[ros2]"' in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_cli_defaults_are_the_nodes():
-    from terragp.cli import node_motion
+    from terragp.cli import build_parser
     from terragp.ros2 import motion_node
 
-    assert node_motion._HORIZON_S == motion_node.DEFAULT_HORIZON_S
-    assert node_motion._ANCHORS == motion_node.ANCHORS
-    assert tuple(motion_node.OUTPUT_TOPICS.values()) == node_motion._OUTPUTS
+    a = build_parser().parse_args(["node", "motion", "--model", "m.npz", "--ros-args", "-p",
+                                   "anchor:=pose"])
+    assert a.horizon_s == motion_node.DEFAULT_HORIZON_S
+    assert a.anchor == motion_node.ANCHORS[0] and a.ros_args == ["-p", "anchor:=pose"]
 
 
-def test_cli_missing_model_is_clear(tmp_path):
-    import argparse
+def test_cli_missing_model_is_clear(tmp_path, capsys):
+    from terragp.cli import main
 
-    from terragp.cli.node_motion import add_motion_parser
-
-    p = argparse.ArgumentParser()
-    add_motion_parser(p.add_subparsers())
-    a = p.parse_args(["motion", "--model", str(tmp_path / "none.npz"), "--horizon", "2",
-                      "--ros-args", "-p", "anchor:=pose"])
-    assert a.ros_args == ["-p", "anchor:=pose"]
-    with pytest.raises(InputError, match="no such file; train one"):
-        a.func(a)
+    assert main(["node", "motion", "--model", str(tmp_path / "none.npz")]) == 2
+    assert "no such file; train one with `terragp motion train`" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------- on the middleware
 
-_RUNNER = """
-import argparse, sys
-from terragp.cli.node_motion import add_motion_parser
-p = argparse.ArgumentParser()
-add_motion_parser(p.add_subparsers())
-a = p.parse_args(sys.argv[1:])
-sys.exit(a.func(a))
-"""
-
-
-@pytest.fixture
-def ros_env(monkeypatch):
-    """Loopback-only discovery on a random domain, for this process and the node's."""
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(1, 100)))
-    monkeypatch.setenv("PYTHONPATH", SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return dict(os.environ)
-
-
-def _start_node(env, model, *extra):
-    return subprocess.Popen([sys.executable, "-c", _RUNNER, "motion", "--model", str(model),
-                             "--horizon", str(HORIZON_S), "--duration", "50", *extra],
+def _start_node(model, *extra):
+    """``terragp node motion`` in a subprocess (the conftest's loopback and domain)."""
+    env = dict(os.environ, PYTHONPATH=SRC, TERRAGP_NO_PROGRESS="1")
+    return subprocess.Popen([sys.executable, "-m", "terragp.cli", "node", "motion", "--model",
+                             str(model), "--horizon-s", str(HORIZON_S), "--duration-s", "50",
+                             "--json", *extra],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 class _Bus:
-    """A player of a bag's raw messages and a subscriber of the node's outputs, in one rclpy
-    context spun in a thread."""
+    """A subscriber of the node's three outputs, in its own rclpy context spun in a thread."""
 
-    def __init__(self, rclpy):
-        from geometry_msgs.msg import PoseWithCovarianceStamped
-        from nav_msgs.msg import Path as PathMsg
-        from std_msgs.msg import String
+    def __init__(self):
+        import rclpy
 
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node("terragp_test_motion", context=self.ctx)
+        from terragp.ros2._runtime import (
+            message_class,
+            node_context,
+            reliable_qos,
+            spin_in_thread,
+        )
+
+        self._cm = node_context()
+        ctx = self._cm.__enter__()
+        self.node = rclpy.create_node("terragp_test_motion", context=ctx)
         self.terrain, self.paths, self.poses = [], [], []
+        sub = self.node.create_subscription
         self.subs = [
-            self.node.create_subscription(String, "/terragp/terrain",
-                                          lambda m: self.terrain.append(json.loads(m.data)), 100),
-            self.node.create_subscription(PathMsg, "/terragp/predicted_path",
-                                          self.paths.append, 100),
-            self.node.create_subscription(PoseWithCovarianceStamped, "/terragp/predicted_pose",
-                                          self.poses.append, 100)]
-        from rclpy.executors import SingleThreadedExecutor
+            sub(message_class("std_msgs/msg/String"), "/terragp/terrain",
+                lambda m: self.terrain.append(json.loads(m.data)), reliable_qos(100)),
+            sub(message_class("nav_msgs/msg/Path"), "/terragp/predicted_path",
+                self.paths.append, reliable_qos(100)),
+            sub(message_class("geometry_msgs/msg/PoseWithCovarianceStamped"),
+                "/terragp/predicted_pose", self.poses.append, reliable_qos(100))]
+        self.ex, _ = spin_in_thread(self.node, ctx, threads=1)
 
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
+    def publisher(self, msgtype, topic):
+        from terragp.ros2._runtime import message_class, reliable_qos
 
-    def _spin(self):
-        while self.ctx.ok():
-            try:
-                self.ex.spin_once(timeout_sec=0.05)
-            except Exception:  # shut down while spinning
-                return
-
-    def publishers(self, topics):
-        import importlib
-
-        from rclpy.qos import QoSProfile
-
-        pubs = {}
-        for topic, msgtype in topics.items():
-            pkg, _, name = msgtype.split("/")
-            cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
-            pubs[topic] = self.node.create_publisher(cls, topic, QoSProfile(depth=100))
-        return pubs
+        return self.node.create_publisher(message_class(msgtype), topic, reliable_qos(10))
 
     def wait(self, ok, what, proc, timeout=30.0):
         t_end = time.monotonic() + timeout
@@ -340,54 +318,36 @@ class _Bus:
             time.sleep(0.05)
 
     def close(self):
+        self.ex.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
-        self.rclpy.shutdown(context=self.ctx)
-        self.thread.join(5)
-
-
-def _play(bag, pubs, rate):
-    """Publish the bag's serialized messages (CDR, as recorded) with their timing / rate."""
-    from rosbags.rosbag2 import Reader
-
-    with Reader(bag) as r:
-        conns = [c for c in r.connections if c.topic in pubs]
-        t_first, w0 = None, time.monotonic()
-        for conn, t, raw in r.messages(connections=conns):
-            if t_first is None:
-                t_first = t
-            delay = w0 + (t - t_first) * 1e-9 / rate - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            pubs[conn.topic].publish(bytes(raw))
+        self._cm.__exit__(None, None, None)
 
 
 @needs_rclpy
-def test_node_on_dds_matches_motion_predict(drive, ros_env):
-    rclpy = require_rclpy()
+def test_node_on_dds_matches_motion_predict(drive):
+    from terragp.ros2.bag_play import play_bag
+
     stamps, mean, cov, applied = _offline(drive["rows"])
-    # the ROS parameter overrides --horizon 1.0: 2 s = 6 steps of 1/3 s
-    proc = _start_node(ros_env, drive["model"], "--ros-args", "-p", "sync_timeout_s:=0.2",
+    # the ROS parameter overrides --horizon-s 1.0: 2 s = 6 steps of 1/3 s
+    proc = _start_node(drive["model"], "--ros-args", "-p", "sync_timeout_s:=0.2",
                        "-p", "horizon_s:=2")  # an integer to ROS: taken as 2.0
-    bus = _Bus(rclpy)
+    bus = _Bus()
     try:
-        pubs = bus.publishers({"/cmd_vel": "geometry_msgs/msg/TwistStamped",
-                               "/imu/data": "sensor_msgs/msg/Imu",
-                               "/odom": "nav_msgs/msg/Odometry"})
-        bus.wait(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()),
-                 "the node's subscriptions", proc)
         bus.wait(lambda: all(s.get_publisher_count() >= 1 for s in bus.subs),
                  "the node's publishers", proc)
-        _play(drive["bag"], pubs, RATE)
+        played = play_bag(drive["bag"], rate=RATE, topics=["/cmd_vel", "/imu/data", "/odom"],
+                          wait_for=["/cmd_vel", "/imu/data", "/odom"], wait_timeout_s=30.0)
+        assert played["published"]["/cmd_vel"] == stamps.size
         bus.wait(lambda: min(len(bus.paths), len(bus.terrain), len(bus.poses)) >= stamps.size,
                  f"{stamps.size} predicted paths", proc, timeout=15.0)
     finally:
         proc.send_signal(2)  # Ctrl-C: the node stops and prints its summary
         try:
-            _, err = proc.communicate(timeout=15)
+            out, err = proc.communicate(timeout=15)
         finally:
             bus.close()
     assert proc.returncode == 0, err[-3000:]
-    summary = json.loads(err.strip().splitlines()[-1])
+    summary = json.loads(out)
     assert summary["n_updates"] == stamps.size and summary["dropped_commands"] == 0
     # every IMU sample arrived (a lost one splits the 128-sample windows: other classifications)
     imu_stamps = read_drive_log(drive["bag"], require_odometry=False).imu.stamp_ns
@@ -430,18 +390,19 @@ def test_node_on_dds_matches_motion_predict(drive, ros_env):
 
 
 @needs_rclpy
-def test_node_refuses_a_command_topic_of_another_type(drive, ros_env):
-    rclpy = require_rclpy()
-    proc = _start_node(ros_env, drive["model"])
-    bus = _Bus(rclpy)
+def test_node_refuses_a_command_topic_of_another_type(drive):
+    proc = _start_node(drive["model"])
+    bus = _Bus()
     try:
-        bus.publishers({"/cmd_vel": "std_msgs/msg/String"})
+        bus.publisher("std_msgs/msg/String", "/cmd_vel")
         _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
         bus.close()
-    assert proc.returncode != 0
-    assert "/cmd_vel carries std_msgs/msg/String" in err
+    assert proc.returncode == 2, err[-3000:]
+    last = err.strip().splitlines()[-1]  # after the node's log line: one error line
+    assert "Traceback" not in err and last.startswith("terragp: error: "), err[-3000:]
+    assert "/cmd_vel carries std_msgs/msg/String" in last
     assert "geometry_msgs/msg/Twist or geometry_msgs/msg/TwistStamped" in err

@@ -10,7 +10,12 @@ from __future__ import annotations
 import argparse
 
 from terragp.cli._args import add_output_arguments, emit, float_in
-from terragp.cli.config import DEMONSTRATION_FLAGS, add_bag_config_arguments, config_from_args
+from terragp.cli.config import (
+    DEMONSTRATION_FLAGS,
+    DRIVE_FLAGS,
+    add_bag_config_arguments,
+    config_from_args,
+)
 
 __all__ = ["register", "add_ros_args"]
 
@@ -68,6 +73,62 @@ def _traversability(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_motion(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "motion", help="Brunner et al.'s dynamic approach live: terrain belief and predicted path",
+        description="Subscribe to the commands (geometry_msgs/Twist or TwistStamped, "
+        "topics.cmd), the IMU (sensor_msgs/Imu, topics.imu) and the odometry "
+        "(nav_msgs/Odometry, topics.odometry) and, at each command, publish the terrain belief "
+        "(/terragp/terrain, std_msgs/String JSON), the predicted path over the horizon "
+        "(/terragp/predicted_path, nav_msgs/Path) and the pose at the horizon with its "
+        "covariance (/terragp/predicted_pose, geometry_msgs/PoseWithCovarianceStamped). ROS "
+        "parameters override the options and the config: model, horizon_s, anchor, "
+        "sync_timeout_s, command_period_s, initial_terrain, topics.cmd, topics.imu, "
+        "topics.odometry ('' = absent), motion.command_type, timing.use_header_stamps, "
+        "frames.odom, output.terrain, output.predicted_path, output.predicted_pose. Runs until "
+        "Ctrl-C (or --duration-s), then prints a summary. See docs/ros2.md.")
+    p.add_argument("--model", metavar="MODEL", default=None,
+                   help="a motion model file (terragp motion train)")
+    p.add_argument("--horizon-s", type=float_in(0.0, 600.0), default=3.0,
+                   help="look-ahead of the predicted path, 0 to 600 s (0: the pose at the "
+                   "command only; default 3.0)")
+    p.add_argument("--anchor", choices=("open_loop", "pose"), default="open_loop",
+                   help="start of the look-ahead: open_loop, the open-loop belief as "
+                   "`motion predict` computes it (default open_loop), or pose, the odometry at "
+                   "each command (for a planner)")
+    p.add_argument("--initial-terrain", default=None, metavar="TERRAIN",
+                   help="model applied before the first classification (default: the "
+                   "mixture of all terrain models weighted by the classifier's prior)")
+    p.add_argument("--duration-s", type=float_in(0.0, 1e7, low_open=True), default=None,
+                   help="stop after this many seconds (default: run until Ctrl-C)")
+    add_bag_config_arguments(p, DRIVE_FLAGS)
+    add_output_arguments(p)
+    add_ros_args(p)
+    p.set_defaults(func=_motion)
+
+
+def _motion(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from terragp.errors import InputError
+    from terragp.motion.model_file import load_motion_model
+    from terragp.ros2.motion_node import run_motion_node
+
+    if args.model is not None and not Path(args.model).exists():
+        raise InputError(f"--model {args.model}: no such file; train one with "
+                         "`terragp motion train`")
+    model = load_motion_model(args.model) if args.model else None  # before rclpy starts
+    res = run_motion_node(model, config=config_from_args(args), horizon_s=args.horizon_s,
+                          anchor=args.anchor, initial_terrain=args.initial_terrain,
+                          ros_args=ros_args_of(args), duration_s=args.duration_s)
+    emit(args, res, "node motion stopped",
+         [(k, res.get(k)) for k in ("n_updates", "n_classifications", "imu_samples",
+                                    "imu_gaps", "timed_out", "restarts")]
+         + [(f"{k} median / p95", f"{res[k]['median']} / {res[k]['p95']}")
+            for k in ("step_ms", "publish_ms")])
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``node`` (with its subcommands) to the CLI."""
     node = subparsers.add_parser(
@@ -76,4 +137,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "distribution needed).")
     sub = node.add_subparsers(dest="subcommand", metavar="SUBCOMMAND")
     _add_traversability(sub)
+    _add_motion(sub)
     node.set_defaults(func=lambda args: (node.print_help(), 2)[1])

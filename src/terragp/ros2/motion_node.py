@@ -57,16 +57,22 @@ from terragp.filters import ukf
 from terragp.logs import DriveLog
 from terragp.motion.model_file import MotionModel, load_motion_model
 from terragp.motion.pipeline import DynamicPredictor, initial_pose_state
+from terragp.ros2._runtime import (
+    _require_message,
+    map_qos,
+    node_context,
+    reliable_qos,
+    require_rclpy,
+    sensor_qos,
+)
 
 __all__ = [
     "ANCHORS",
     "DEFAULT_HORIZON_S",
     "OUTPUT_TOPICS",
     "RESTART_JUMP_S",
-    "ROS2_MISSING",
     "MotionStream",
     "MotionUpdate",
-    "require_rclpy",
     "run_motion_node",
 ]
 
@@ -77,8 +83,6 @@ DEFAULT_HORIZON_S = 3.0
 DEFAULT_PERIOD_S = 1.0 / 3.0
 OUTPUT_TOPICS = {"terrain": "/terragp/terrain", "predicted_path": "/terragp/predicted_path",
                  "predicted_pose": "/terragp/predicted_pose"}
-ROS2_MISSING = ('terragp node needs ROS 2\'s Python packages (rclpy and the message wheels), '
-                'which are not installed: pip install "terragp[ros2]"')
 _N_PERIODS = 10  # command intervals whose median is the look-ahead period
 _MAX_IMU_BUFFER = 200_000  # samples held before the first command (33 min at 100 Hz)
 _MAX_POSES = 400
@@ -402,15 +406,6 @@ class MotionStream:
 
 # ------------------------------------------------------------------------------------- node
 
-def require_rclpy() -> Any:
-    """``rclpy``, or :class:`~terragp.errors.InputError` saying how to install it."""
-    try:
-        import rclpy
-    except ImportError as err:  # the wheels absent, or the RMW library missing
-        raise InputError(f"{ROS2_MISSING} ({err})") from err
-    return rclpy
-
-
 def _parameters(cfg: Config, model_path: str, horizon_s: float, anchor: str,
                 initial_terrain: str | None) -> dict[str, Any]:
     """The node's ROS parameters (name -> default); ``topics.*`` ``''`` means absent."""
@@ -443,32 +438,20 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
     raise InputError(f"ROS parameter {name} must be {kind}, got {value!r}")
 
 
-def _msg_class(type_name: str) -> Any:
-    """The rclpy message class of ``pkg/msg/Name``."""
-    import importlib
+def _sensor_qos(depth: int) -> Any:
+    """The sensor-data QoS of :func:`terragp.ros2._runtime.sensor_qos` (best effort), keeping
+    ``depth`` messages: 5 lose IMU samples at 100 Hz whenever a command's step runs long."""
+    from rclpy.qos import QoSProfile
 
-    pkg, _, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
-
-
-def _qos(rclpy_qos: Any, depth: int, sensor: bool, latched: bool = False) -> Any:
-    """Sensor-data QoS (best effort, volatile, keep last ``depth``), or reliable (transient
-    local with ``latched``: a late subscriber gets the last message)."""
-    q = rclpy_qos
-    if sensor:  # best effort: takes reliable and best-effort publishers alike
-        return q.QoSProfile(depth=depth, reliability=q.ReliabilityPolicy.BEST_EFFORT,
-                            durability=q.DurabilityPolicy.VOLATILE,
-                            history=q.HistoryPolicy.KEEP_LAST)
-    return q.QoSProfile(depth=depth, reliability=q.ReliabilityPolicy.RELIABLE,
-                        durability=(q.DurabilityPolicy.TRANSIENT_LOCAL if latched
-                                    else q.DurabilityPolicy.VOLATILE),
-                        history=q.HistoryPolicy.KEEP_LAST)
+    base = sensor_qos()
+    return QoSProfile(depth=int(depth), history=base.history, reliability=base.reliability,
+                      durability=base.durability)
 
 
 def run_motion_node(model: str | Path | MotionModel | None = None, *,
                     config: Config | None = None, horizon_s: float = DEFAULT_HORIZON_S,
                     anchor: str = "open_loop", initial_terrain: str | None = None,
-                    ros_args: Sequence[str] = (), node_name: str = "terragp_motion",
+                    ros_args: list[str] | None = None, node_name: str = "terragp_motion",
                     max_updates: int | None = None, duration_s: float | None = None,
                     on_update: Callable[[MotionUpdate], None] | None = None) -> dict:
     """Run ``terragp node motion`` until Ctrl-C, ``max_updates`` commands or ``duration_s``.
@@ -483,8 +466,8 @@ def run_motion_node(model: str | Path | MotionModel | None = None, *,
         ``timing.use_header_stamps``, ``frames.odom`` (the output frame without odometry).
     horizon_s, anchor, initial_terrain
         As :class:`MotionStream`; ROS parameters of the same names override them.
-    ros_args : sequence of str
-        Arguments after ``--ros-args`` (``-p name:=value``, remappings).
+    ros_args : list of str, optional
+        rclpy arguments, ``["--ros-args", "-p", "name:=value", ...]`` (remappings too).
     node_name : str
     max_updates, duration_s : optional
         Stop after that many published commands, or that many seconds (tests, benchmarks).
@@ -500,74 +483,75 @@ def run_motion_node(model: str | Path | MotionModel | None = None, *,
 
     Raises
     ------
+    Ros2NotInstalledError
+        rclpy or a message wheel absent (``pip install "terragp[ros2]"``).
     InputError
-        rclpy absent (``pip install "terragp[ros2]"``), no model, a topic of the wrong type, a
-        bad parameter.
+        No model, a topic of the wrong type, a bad parameter.
     ModelFileError
         ``model`` is not a motion model file.
     """
     cfg = as_config(config)
     rclpy = require_rclpy()
-    from rclpy import qos as rqos
+    from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.node import Node
 
     from terragp.ros2 import _motion_convert as mc
 
-    args = ["terragp", "--ros-args", *ros_args] if ros_args else ["terragp"]
     model_path = "" if model is None or isinstance(model, MotionModel) else str(model)
-    context = rclpy.Context()
-    rclpy.init(args=args, context=context)
-    node = Node(node_name, context=context)
-    try:
-        params = _parameters(cfg, model_path, horizon_s, anchor, initial_terrain)
-        from rcl_interfaces.msg import ParameterDescriptor
-
-        any_type = ParameterDescriptor(dynamic_typing=True)
-        values = {k: _coerce(k, node.declare_parameter(k, v, any_type).value, v)
-                  for k, v in params.items()}
-        if isinstance(model, MotionModel) and values["model"] == "":
-            mm = model
-        elif values["model"]:
-            mm = load_motion_model(values["model"])
-        else:
-            raise InputError("terragp node motion needs a model: --model MODEL (a model file "
-                             "of `terragp motion train`) or -p model:=MODEL")
-        topics = {k: (values[f"topics.{k}"] or None) for k in ("cmd", "imu", "odometry")}
-        if topics["cmd"] is None:
-            raise InputError("topics.cmd is empty: the node predicts from the commands; set "
-                             "-p topics.cmd:=/cmd_vel")
-        ctype = str(values["motion.command_type"])
-        if ctype not in ("auto", *mc.COMMAND_TYPES):
-            raise InputError(f"motion.command_type must be auto, Twist or TwistStamped, got "
-                             f"{ctype!r}")
-        period = float(values["command_period_s"])
-        stream = MotionStream(
-            mm, horizon_s=float(values["horizon_s"]), anchor=str(values["anchor"]),
-            sync_timeout_s=float(values["sync_timeout_s"]),
-            use_imu=topics["imu"] is not None, use_pose=topics["odometry"] is not None,
-            command_period_s=period if period > 0 else None,
-            initial_terrain=values["initial_terrain"] or None)
-        live = _LiveMotion(node, stream, topics, ctype, values, rqos, mc, on_update)
-        executor = _executor(context, SingleThreadedExecutor)
-        executor.add_node(node)
-        t_end = None if duration_s is None else time.monotonic() + float(duration_s)
+    with node_context(ros_args) as context:
+        node = rclpy.create_node(node_name, context=context)
         try:
-            while context.ok() and live.fatal is None:
-                executor.spin_once(timeout_sec=0.05)
-                if max_updates is not None and len(live.publish_s) >= max_updates:
-                    break
-                if t_end is not None and time.monotonic() >= t_end:
-                    break
-        except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C, SIGTERM: stop here
-            pass
-        if live.fatal is not None:
-            raise live.fatal
-        return live.summary()
-    finally:
-        node.destroy_node()
-        if context.ok():
-            rclpy.shutdown(context=context)
+            params = _parameters(cfg, model_path, horizon_s, anchor, initial_terrain)
+            any_type = ParameterDescriptor(dynamic_typing=True)
+            values = {k: _coerce(k, node.declare_parameter(k, v, any_type).value, v)
+                      for k, v in params.items()}
+            stream, topics, ctype = _stream_of(values, model, mc)
+            live = _LiveMotion(node, stream, topics, ctype, values, mc, on_update)
+            executor = _executor(context, SingleThreadedExecutor)
+            executor.add_node(node)
+            t_end = None if duration_s is None else time.monotonic() + float(duration_s)
+            try:
+                while context.ok() and live.fatal is None:
+                    executor.spin_once(timeout_sec=0.05)
+                    if max_updates is not None and len(live.publish_s) >= max_updates:
+                        break
+                    if t_end is not None and time.monotonic() >= t_end:
+                        break
+            except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C, SIGTERM: stop
+                pass
+            if live.fatal is not None:
+                raise live.fatal
+            return live.summary()
+        finally:
+            node.destroy_node()
+
+
+def _stream_of(values: dict[str, Any], model: str | Path | MotionModel | None, mc: Any
+               ) -> tuple[MotionStream, dict[str, str | None], str]:
+    """The stream, the input topics and the command type the parameters ask for."""
+    if isinstance(model, MotionModel) and values["model"] == "":
+        mm = model
+    elif values["model"]:
+        mm = load_motion_model(values["model"])
+    else:
+        raise InputError("terragp node motion needs a model: --model MODEL (a model file "
+                         "of `terragp motion train`) or -p model:=MODEL")
+    topics = {k: (values[f"topics.{k}"] or None) for k in ("cmd", "imu", "odometry")}
+    if topics["cmd"] is None:
+        raise InputError("topics.cmd is empty: the node predicts from the commands; set "
+                         "-p topics.cmd:=/cmd_vel")
+    ctype = str(values["motion.command_type"])
+    if ctype not in ("auto", *mc.COMMAND_TYPES):
+        raise InputError(f"motion.command_type must be auto, Twist or TwistStamped, got "
+                         f"{ctype!r}")
+    period = float(values["command_period_s"])
+    stream = MotionStream(
+        mm, horizon_s=float(values["horizon_s"]), anchor=str(values["anchor"]),
+        sync_timeout_s=float(values["sync_timeout_s"]),
+        use_imu=topics["imu"] is not None, use_pose=topics["odometry"] is not None,
+        command_period_s=period if period > 0 else None,
+        initial_terrain=values["initial_terrain"] or None)
+    return stream, topics, ctype
 
 
 def _executor(context: Any, fallback: Any) -> Any:
@@ -597,7 +581,7 @@ class _LiveMotion:
     """The node's subscriptions, type checks and publishers around a :class:`MotionStream`."""
 
     def __init__(self, node: Any, stream: MotionStream, topics: dict[str, str | None],
-                 command_type: str, values: dict[str, Any], rqos: Any, mc: Any,
+                 command_type: str, values: dict[str, Any], mc: Any,
                  on_update: Callable[[MotionUpdate], None] | None) -> None:
         self.node, self.stream, self.topics, self.mc = node, stream, topics, mc
         self.command_type = command_type
@@ -607,32 +591,30 @@ class _LiveMotion:
         self.fatal: TerragpError | None = None
         self.step_s: list[float] = []
         self.publish_s: list[float] = []
-        self._rqos = rqos
         self._cmd_sub: Any = None
         self._clock_warned = False
         self._expected: dict[str, tuple[str, ...]] = {}
         if topics["imu"] is not None:
             self._expected[topics["imu"]] = ("sensor_msgs/msg/Imu",)
-            node.create_subscription(_msg_class("sensor_msgs/msg/Imu"), topics["imu"],
-                                     self._on_imu, _qos(rqos, 1000, sensor=True))
+            node.create_subscription(_require_message("sensor_msgs/msg/Imu"), topics["imu"],
+                                     self._on_imu, _sensor_qos(1000))
         if topics["odometry"] is not None:
             self._expected[topics["odometry"]] = ("nav_msgs/msg/Odometry",)
-            node.create_subscription(_msg_class("nav_msgs/msg/Odometry"), topics["odometry"],
-                                     self._on_pose, _qos(rqos, 200, sensor=True))
+            node.create_subscription(_require_message("nav_msgs/msg/Odometry"), topics["odometry"],
+                                     self._on_pose, _sensor_qos(200))
         cmd_topic = str(topics["cmd"])
         self._expected[cmd_topic] = (tuple(mc.COMMAND_TYPES.values()) if command_type == "auto"
                                      else (mc.COMMAND_TYPES[command_type],))
         if command_type != "auto":
             self._subscribe_commands(mc.COMMAND_TYPES[command_type])
         self.pubs = {
-            "terrain": node.create_publisher(_msg_class("std_msgs/msg/String"),
-                                             values["output.terrain"], _qos(rqos, 10, False)),
-            "path": node.create_publisher(_msg_class("nav_msgs/msg/Path"),
-                                          values["output.predicted_path"],
-                                          _qos(rqos, 1, False, latched=True)),
+            "terrain": node.create_publisher(_require_message("std_msgs/msg/String"),
+                                             values["output.terrain"], reliable_qos(10)),
+            "path": node.create_publisher(_require_message("nav_msgs/msg/Path"),
+                                          values["output.predicted_path"], map_qos()),
             "pose": node.create_publisher(
-                _msg_class("geometry_msgs/msg/PoseWithCovarianceStamped"),
-                values["output.predicted_pose"], _qos(rqos, 10, False)),
+                _require_message("geometry_msgs/msg/PoseWithCovarianceStamped"),
+                values["output.predicted_pose"], reliable_qos(10)),
         }
         self._check_types()
         node.create_timer(0.5, self._check_types)
@@ -645,8 +627,8 @@ class _LiveMotion:
     # -- types ---------------------------------------------------------------------------
     def _subscribe_commands(self, type_name: str) -> None:
         self._cmd_sub = self.node.create_subscription(
-            _msg_class(type_name), str(self.topics["cmd"]), self._on_command,
-            _qos(self._rqos, 10, sensor=True))
+            _require_message(type_name), str(self.topics["cmd"]), self._on_command,
+            _sensor_qos(10))
         self._cmd_type = type_name
 
     def _check_types(self) -> None:
