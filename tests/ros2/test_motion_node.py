@@ -224,24 +224,13 @@ def test_ros_parameters_take_their_defaults_type():
         _coerce("timing.use_header_stamps", 1, True)
 
 
-_HIDE_RCLPY = """
-import sys
-class _NoRclpy:
-    def find_spec(self, name, path=None, target=None):
-        if name == "rclpy" or name.startswith("rclpy."):
-            raise ImportError("No module named 'rclpy'", name="rclpy")
-        return None
-sys.meta_path.insert(0, _NoRclpy())
-from terragp.cli import main
-sys.exit(main(sys.argv[1:]))
-"""
-
-
 def test_node_motion_without_the_wheels_names_the_extra(drive):
-    env = dict(os.environ, PYTHONPATH=SRC, TERRAGP_NO_PROGRESS="1")
-    r = subprocess.run([sys.executable, "-c", _HIDE_RCLPY, "node", "motion", "--model",
-                        str(drive["model"])], capture_output=True, text=True, env=env,
-                       timeout=120)
+    # as a user without the extra: rclpy hidden from a subprocess (test_without_wheels' runner)
+    spec = importlib.util.spec_from_file_location(
+        "_terragp_ros2_without_wheels", Path(__file__).with_name("test_without_wheels.py"))
+    ww = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ww)
+    r = ww._run("node", "motion", "--model", str(drive["model"]))
     assert r.returncode == 2
     assert 'pip install "terragp[ros2]"' in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr

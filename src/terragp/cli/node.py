@@ -32,6 +32,16 @@ def ros_args_of(args: argparse.Namespace) -> list[str] | None:
     return None if args.ros_args is None else ["--ros-args", *args.ros_args]
 
 
+def _add_run_arguments(p: argparse.ArgumentParser, flags: tuple[str, ...]) -> None:
+    """What every node takes: ``--duration-s``, the config and its topic ``flags``,
+    ``--json``, ``--ros-args``."""
+    p.add_argument("--duration-s", type=float_in(0.0, 1e7, low_open=True), default=None,
+                   help="stop after this many seconds (default: run until Ctrl-C)")
+    add_bag_config_arguments(p, flags)
+    add_output_arguments(p)
+    add_ros_args(p)
+
+
 def _add_traversability(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "traversability", help="the live traversability map, with --model and/or --learn",
@@ -51,11 +61,7 @@ def _add_traversability(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="overwrite --save-model")
     p.add_argument("--resolution-m", type=float_in(0.05, 100.0), default=0.5,
                    help="map cell size (map.resolution_m), 0.05 to 100 m")
-    p.add_argument("--duration-s", type=float_in(0.0, 1e7, low_open=True), default=None,
-                   help="stop after this many seconds (default: run until Ctrl-C)")
-    add_bag_config_arguments(p, DEMONSTRATION_FLAGS)
-    add_output_arguments(p)
-    add_ros_args(p)
+    _add_run_arguments(p, DEMONSTRATION_FLAGS)
     p.set_defaults(func=_traversability)
 
 
@@ -99,11 +105,7 @@ def _add_motion(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--initial-terrain", default=None, metavar="TERRAIN",
                    help="model applied before the first classification (default: the "
                    "mixture of all terrain models weighted by the classifier's prior)")
-    p.add_argument("--duration-s", type=float_in(0.0, 1e7, low_open=True), default=None,
-                   help="stop after this many seconds (default: run until Ctrl-C)")
-    add_bag_config_arguments(p, DRIVE_FLAGS)
-    add_output_arguments(p)
-    add_ros_args(p)
+    _add_run_arguments(p, DRIVE_FLAGS)
     p.set_defaults(func=_motion)
 
 
