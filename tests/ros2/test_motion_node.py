@@ -42,7 +42,12 @@ from terragp.motion.training import parse_bag_terrain, train_motion_from_bags
 from terragp.ros2.motion_node import MotionStream
 from terragp.sim.drive_bags import simulate_drive_bags
 
-HAVE_RCLPY = importlib.util.find_spec("rclpy") is not None
+try:  # an import, not a look-up: rclpy without its RMW wheel is there but does not import
+    import rclpy  # noqa: F401
+
+    HAVE_RCLPY = True
+except ImportError:
+    HAVE_RCLPY = False
 needs_rclpy = pytest.mark.skipif(not HAVE_RCLPY, reason='rclpy absent: pip install '
                                  '"terragp[ros2]" (ROS 2 wheels) to test the node on DDS')
 SMALL = {"n_max": 60, "n_hyper": 40, "n_classifier": 90}  # tiny models: fast, not accurate
