@@ -10,7 +10,10 @@ without them. Modules, by job:
   traversability fields, OccupancyGrid, PoseStamped, String) and bag messages (rosbags) to
   rclpy messages;
 * :mod:`~terragp.ros2.bag_play`: :func:`play_bag`, a bag's messages published with their timing;
-* :mod:`~terragp.ros2.traversability_node`: ``terragp node traversability``, the live map.
+* :mod:`~terragp.ros2.traversability_node`: ``terragp node traversability``, the live map;
+* :mod:`~terragp.ros2._motion_convert`: commands, IMU and odometry to arrays; the predicted
+  path, pose and terrain belief to messages;
+* :mod:`~terragp.ros2.motion_node`: ``terragp node motion``, seed 001's Algorithm 1 live.
 """
 
 __all__: list[str] = []
