@@ -57,7 +57,7 @@ from terragp.evaluation.traversability_protocol import (
 from terragp.evaluation.traversability_report import write_report
 from terragp.logs import DemonstrationLog
 from terragp.sim import Arena, arena_from_log, simulate_demonstration
-from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON, REPRESENTATION
+from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON, REPRESENTATION, with_inducing
 from terragp.terrain.logfile import load_demonstration
 from terragp.terrain.maps import (
     MAP_CHUNK_CELLS,
@@ -220,7 +220,7 @@ def reproduce_traversability(out_dir: str | Path, quick: bool = False, random_st
         log = simulate_demonstration(random_state=seed, quick=quick)
     with stage("patches", timings):
         arena = arena_from_log(log)  # the simulator's ground truth, to score against
-        ps = build_patch_set(log, arena=arena)
+        ps = build_patch_set(log, arena=arena, n_headings=config.validation_headings)
     with stage("cross_validation", timings):
         cv = cross_validate(ps, config, random_state=seed, scheduler=scheduler)
     agg = summarize_folds(cv)
@@ -284,7 +284,8 @@ def _save_validation_predictions(path: Path, cv: dict, ps: PatchSet) -> None:
     """The protocol's out-of-fold predictions, for a user to check a recommendation:
     ``patch_index`` (into the patch set, test folds in order), ``fold``, ``y`` (the
     demonstration labels), ``gt_untraversable`` (-1 where unknown), ``ahead_m``, ``source``
-    and ``p_<method>`` (each patch predicted once by a model that did not see it)."""
+    and ``p_<method>`` (each patch predicted once by a model that did not see it), with
+    ``p_headings_<method>`` (K, N) the same patches turned to the map's K headings."""
     idx = np.concatenate([np.asarray(f, dtype=np.int64) for f in cv["folds"]])
     arrays: dict[str, Any] = {
         "patch_index": idx, "y": ps.y[idx], "gt_untraversable": ps.gt_untraversable[idx],
@@ -292,6 +293,8 @@ def _save_validation_predictions(path: Path, cv: dict, ps: PatchSet) -> None:
     for m, r in cv["per_method"].items():
         if np.array_equal(np.asarray(r["y"]), ps.y[idx]):
             arrays[f"p_{m}"] = np.asarray(r["p"], dtype=float)
+            if "p_headings" in r:  # (K, N): the same patches turned to the map's headings
+                arrays[f"p_headings_{m}"] = np.asarray(r["p_headings"], dtype=float)
             arrays["fold"] = np.asarray(r["fold_id"], dtype=np.int64)
     with atomic_write(path) as tmp, open(tmp, "wb") as fh:
         np.savez_compressed(fh, **arrays)
@@ -328,8 +331,7 @@ def _map_stage(log: DemonstrationLog, ps: PatchSet, arena: Arena | None, agg: di
     for m in methods:
         params = median_hyperparameters(agg[m]["params_per_fold"])
         n_fit = len(ps) if config.map_max_train is None else min(len(ps), config.map_max_train)
-        if m.startswith("gpc") and config.map_n_inducing and n_fit > config.map_n_inducing:
-            params = dict(params, n_inducing=int(config.map_n_inducing))
+        params = with_inducing(m, params, n_fit, config.map_n_inducing)
         rep = REPRESENTATION[m]
         t0 = time.perf_counter()
         fit = fit_traversability(ps.features(rep), ps.y, m, params=params,
