@@ -145,6 +145,9 @@ def test_cluster_runner_keeps_order_and_caps_blas(client):
 @needs_dask
 def test_cross_validation_on_a_cluster_gives_the_serial_numbers(client):
     ps = _synthetic()
+    turned = np.stack([ps.heights, ps.heights[:, ::-1]])  # the patches at two headings
+    turned[1, :4] = np.nan  # incomplete when turned
+    ps = PatchSet(**{**ps.__dict__, "heights_at_headings": turned})
     serial = cross_validate(ps, TINY, random_state=5, show_progress=False)
     dask = cross_validate(ps, TINY, random_state=5, show_progress=False, scheduler=client)
     assert set(serial["per_method"]) == set(METHODS)
@@ -154,6 +157,7 @@ def test_cross_validation_on_a_cluster_gives_the_serial_numbers(client):
         assert len(f) == 4 and all(np.isfinite(x["roc_auc"]) for x in f)
         assert all(x["select_s"] > 0 for x in f)  # the summed grid-point fits
     assert len(dask["lml"]["gpc_height"]) == 2  # fold 0 with and without the guard
+    assert all(dask["per_method"][m]["p_headings"].shape == (2, len(ps)) for m in METHODS)
 
 
 @needs_dask
