@@ -56,9 +56,10 @@ FRAMES = ("odom", "rigid", "world")
 RECOMMEND_CRITERION = ("among the methods whose likelihood knows labels can be wrong (the "
                        "*_robust GPCs; all methods when none was run), the lowest pooled "
                        "out-of-fold log loss of the method's own probability of the label "
-                       "(epsilon/2 + (1 - epsilon) p, p at the patch's worst heading of the "
-                       "map's, as the map shows it) against the demonstration labels; the "
-                       "ground truth is never read")
+                       "(epsilon/2 + (1 - epsilon) p; p at the labelled heading, or at the "
+                       "patch's worst heading of the map's when the protocol predicted them, "
+                       "validation_headings > 1) against the demonstration labels; the ground "
+                       "truth is never read")
 
 
 def rigid_alignment_2d(src: np.ndarray, dst: np.ndarray,

@@ -102,9 +102,13 @@ class ExperimentConfig(SelectionConfig):
     blas_threads : int or None
         BLAS threads during the fits (None: the library default).
     validation_headings : int
-        The reproduction cuts every labelled patch at this many headings too (the map's rule)
-        and the protocol predicts them out of fold, so that the recommendation judges a method
-        by the worst heading, as the map shows it (1: the labelled heading only).
+        With ``K > 1`` the reproduction cuts every labelled patch at ``K`` headings too (the
+        map's rule, 8 there) and the protocol predicts them out of fold, so that the
+        recommendation judges a method by the worst heading, as the map shows it. The default
+        1 judges it at the labelled heading only: on simulator seeds 0-3 the worst-heading rule
+        chose ``gpc_gestalt_robust`` everywhere, which won seed 0 (map ROC AUC 0.987 against
+        0.975) but lost seed 1 (0.945 against 0.957) and gained nothing from asking for help on
+        seeds 1 and 3 (docs/traversability.md); it also costs about 8 times the patch cutting.
     """
 
     n_folds: int = 10
@@ -118,7 +122,7 @@ class ExperimentConfig(SelectionConfig):
     map_max_train: int | None = None
     map_n_inducing: int | None = 1000
     blas_threads: int | None = 1
-    validation_headings: int = 8
+    validation_headings: int = 1
 
     def __post_init__(self) -> None:
         for m in self.methods:
