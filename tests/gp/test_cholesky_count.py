@@ -49,7 +49,10 @@ def test_gradient_equals_the_dense_algorithm(rng, likelihood, amp):
     counts: dict = {}
     g = inf.laplace_binary_lml_gradient(post, K, k.gradient(X), mu.gradient(X), counts=counts)
     ref = _dense_alg51(post, K, list(k.gradient(X)), mu.gradient(X))
-    np.testing.assert_allclose(g, ref, rtol=1e-8, atol=1e-9 * np.max(np.abs(ref)))
+    # two orderings of the same algebra: at amp 1e4 (W K up to ~1e4) their roundoff reached a
+    # relative 1.3e-8 in one run (BLAS summation order varies with threads), hence 1e-7 there
+    rtol = 1e-8 if amp < 100 else 1e-7
+    np.testing.assert_allclose(g, ref, rtol=rtol, atol=1e-9 * np.max(np.abs(ref)))
     assert counts["cho_inverse"] == 1
     if likelihood == "logistic":  # |d3| <= W: the O(N^2) identity everywhere
         assert counts["solve_columns"] == 0
