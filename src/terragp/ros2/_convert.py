@@ -51,7 +51,8 @@ def stamp_msg(stamp_ns: int) -> Any:
     return Time(sec=s // 10**9, nanosec=s % 10**9)
 
 
-def _header(stamp_ns: int, frame_id: str) -> Any:
+def header_msg(stamp_ns: int, frame_id: str) -> Any:
+    """``std_msgs/Header`` of integer nanoseconds and a frame."""
     Header = _require_message("std_msgs/msg/Header")
     return Header(stamp=stamp_msg(stamp_ns), frame_id=frame_id)
 
@@ -65,7 +66,7 @@ def pose_stamped(x: float, y: float, z: float, yaw: float, stamp_ns: int,
                  frame_id: str) -> Any:
     """``geometry_msgs/PoseStamped`` at ``(x, y, z)`` heading ``yaw`` (rad about z)."""
     msg = _require_message("geometry_msgs/msg/PoseStamped")()
-    msg.header = _header(stamp_ns, frame_id)
+    msg.header = header_msg(stamp_ns, frame_id)
     msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = float(x), float(y), float(z)
     msg.pose.orientation.z = float(np.sin(0.5 * yaw))
     msg.pose.orientation.w = float(np.cos(0.5 * yaw))
@@ -84,7 +85,7 @@ def occupancy_grid(p_untraversable: np.ndarray, origin_xy_m: tuple[float, float]
     msg = _require_message("nav_msgs/msg/OccupancyGrid")()
     occ = occupancy_values(p_untraversable)
     nx, ny = occ.shape
-    msg.header = _header(stamp_ns, frame_id)
+    msg.header = header_msg(stamp_ns, frame_id)
     msg.info.map_load_time = stamp_msg(stamp_ns)
     msg.info.resolution = float(resolution_m)
     msg.info.width, msg.info.height = int(nx), int(ny)
@@ -108,7 +109,7 @@ def traversability_cloud(x: np.ndarray, y: np.ndarray, z: np.ndarray, p: np.ndar
     for name, col in zip(CLOUD_FIELDS, cols, strict=True):
         rec[name] = col
     msg = PointCloud2()
-    msg.header = _header(stamp_ns, frame_id)
+    msg.header = header_msg(stamp_ns, frame_id)
     msg.height, msg.width = 1, int(rec.size)
     msg.fields = [PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1)
                   for i, n in enumerate(CLOUD_FIELDS)]

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from terragp._geometry import quaternion_from_yaw, yaw_from_quaternion
+from terragp.ros2._convert import header_msg
 
 __all__ = [
     "COMMAND_TYPES",
@@ -32,7 +33,6 @@ __all__ = [
     "pose_with_covariance_message",
     "stamp_ns_of",
     "terrain_message",
-    "time_message",
 ]
 
 #: ROS 2 type names a command topic may carry, by ``motion.command_type``.
@@ -77,20 +77,6 @@ def odometry_xyt_of(msg: Any, receive_ns: int, use_header_stamps: bool = True
             yaw, frame)
 
 
-def time_message(stamp_ns: int) -> Any:
-    """``builtin_interfaces/Time`` of integer nanoseconds."""
-    from builtin_interfaces.msg import Time
-
-    sec, ns = divmod(int(stamp_ns), 1_000_000_000)
-    return Time(sec=int(sec), nanosec=int(ns))
-
-
-def _header(stamp_ns: int, frame_id: str) -> Any:
-    from std_msgs.msg import Header
-
-    return Header(stamp=time_message(stamp_ns), frame_id=frame_id)
-
-
 def _pose(xyt: Sequence[float]) -> Any:
     from geometry_msgs.msg import Point, Pose, Quaternion
 
@@ -107,8 +93,8 @@ def path_message(stamps_ns: np.ndarray, xyt: np.ndarray, frame_id: str) -> Any:
     from nav_msgs.msg import Path
 
     stamps = np.asarray(stamps_ns, dtype=np.int64)
-    return Path(header=_header(int(stamps[0]), frame_id),
-                poses=[PoseStamped(header=_header(int(s), frame_id), pose=_pose(p))
+    return Path(header=header_msg(int(stamps[0]), frame_id),
+                poses=[PoseStamped(header=header_msg(int(s), frame_id), pose=_pose(p))
                        for s, p in zip(stamps, np.asarray(xyt, dtype=float), strict=True)])
 
 
@@ -121,7 +107,7 @@ def pose_with_covariance_message(stamp_ns: int, xyt: Sequence[float], cov_xyt: n
     from terragp.io.rosbag.paths import covariance_6x6
 
     return PoseWithCovarianceStamped(
-        header=_header(stamp_ns, frame_id),
+        header=header_msg(stamp_ns, frame_id),
         pose=PoseWithCovariance(pose=_pose(xyt),
                                 covariance=covariance_6x6(np.asarray(cov_xyt)).reshape(-1)))
 

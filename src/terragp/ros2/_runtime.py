@@ -76,15 +76,20 @@ def _require_message(msgtype: str) -> Any:
     return cls
 
 
-def sensor_qos(reliable: bool = False) -> Any:
-    """Sensor-data QoS (best effort, keep last 5), or reliable keep-all for replays."""
+def sensor_qos(reliable: bool = False, depth: int | None = None) -> Any:
+    """Sensor-data QoS (best effort, keep last 5, or ``depth``), or reliable keep-all for
+    replays."""
     require_rclpy()
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
     if reliable:
         return QoSProfile(depth=1000, history=HistoryPolicy.KEEP_ALL,
                           reliability=ReliabilityPolicy.RELIABLE)
-    return qos_profile_sensor_data
+    if depth is None:
+        return qos_profile_sensor_data
+    base = qos_profile_sensor_data
+    return QoSProfile(depth=int(depth), history=base.history, reliability=base.reliability,
+                      durability=base.durability)
 
 
 def map_qos() -> Any:

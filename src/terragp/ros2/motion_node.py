@@ -438,16 +438,6 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
     raise InputError(f"ROS parameter {name} must be {kind}, got {value!r}")
 
 
-def _sensor_qos(depth: int) -> Any:
-    """The sensor-data QoS of :func:`terragp.ros2._runtime.sensor_qos` (best effort), keeping
-    ``depth`` messages: 5 lose IMU samples at 100 Hz whenever a command's step runs long."""
-    from rclpy.qos import QoSProfile
-
-    base = sensor_qos()
-    return QoSProfile(depth=int(depth), history=base.history, reliability=base.reliability,
-                      durability=base.durability)
-
-
 def run_motion_node(model: str | Path | MotionModel | None = None, *,
                     config: Config | None = None, horizon_s: float = DEFAULT_HORIZON_S,
                     anchor: str = "open_loop", initial_terrain: str | None = None,
@@ -594,14 +584,16 @@ class _LiveMotion:
         self._cmd_sub: Any = None
         self._clock_warned = False
         self._expected: dict[str, tuple[str, ...]] = {}
+        # best effort, but deep: the default 5 lose IMU samples at 100 Hz whenever a command's
+        # step runs long, and one lost sample breaks a 128-sample window
         if topics["imu"] is not None:
             self._expected[topics["imu"]] = ("sensor_msgs/msg/Imu",)
             node.create_subscription(_require_message("sensor_msgs/msg/Imu"), topics["imu"],
-                                     self._on_imu, _sensor_qos(1000))
+                                     self._on_imu, sensor_qos(depth=1000))
         if topics["odometry"] is not None:
             self._expected[topics["odometry"]] = ("nav_msgs/msg/Odometry",)
             node.create_subscription(_require_message("nav_msgs/msg/Odometry"), topics["odometry"],
-                                     self._on_pose, _sensor_qos(200))
+                                     self._on_pose, sensor_qos(depth=200))
         cmd_topic = str(topics["cmd"])
         self._expected[cmd_topic] = (tuple(mc.COMMAND_TYPES.values()) if command_type == "auto"
                                      else (mc.COMMAND_TYPES[command_type],))
@@ -628,7 +620,7 @@ class _LiveMotion:
     def _subscribe_commands(self, type_name: str) -> None:
         self._cmd_sub = self.node.create_subscription(
             _require_message(type_name), str(self.topics["cmd"]), self._on_command,
-            _sensor_qos(10))
+            sensor_qos(depth=10))
         self._cmd_type = type_name
 
     def _check_types(self) -> None:
