@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from terragp._geometry import quaternion_from_yaw, yaw_from_quaternion
+from terragp.io.rosbag.reader import header_stamp_ns
 from terragp.ros2._convert import header_msg
 
 __all__ = [
@@ -31,7 +32,6 @@ __all__ = [
     "odometry_xyt_of",
     "path_message",
     "pose_with_covariance_message",
-    "stamp_ns_of",
     "terrain_message",
 ]
 
@@ -40,30 +40,20 @@ COMMAND_TYPES = {"Twist": "geometry_msgs/msg/Twist",
                  "TwistStamped": "geometry_msgs/msg/TwistStamped"}
 
 
-def stamp_ns_of(header: Any, receive_ns: int, use_header_stamps: bool = True) -> int:
-    """``header.stamp`` in ns; ``receive_ns`` when it is zero, absent or not to be used."""
-    if use_header_stamps and header is not None:
-        st = header.stamp
-        s = int(st.sec) * 1_000_000_000 + int(st.nanosec)
-        if s > 0:
-            return s
-    return int(receive_ns)
-
-
 def command_of(msg: Any, receive_ns: int, use_header_stamps: bool = True
                ) -> tuple[int, float, float]:
     """``(stamp_ns, v, omega)`` of a ``Twist`` (stamped by ``receive_ns``: it has no header) or
     a ``TwistStamped``."""
     twist = getattr(msg, "twist", None)
     if twist is not None:
-        return (stamp_ns_of(msg.header, receive_ns, use_header_stamps),
+        return (header_stamp_ns(msg.header, receive_ns, use_header_stamps),
                 float(twist.linear.x), float(twist.angular.z))
     return int(receive_ns), float(msg.linear.x), float(msg.angular.z)
 
 
 def imu_az_of(msg: Any, receive_ns: int, use_header_stamps: bool = True) -> tuple[int, float]:
     """``(stamp_ns, a_z)`` of a ``sensor_msgs/Imu``: the vertical acceleration in m/s^2."""
-    return (stamp_ns_of(msg.header, receive_ns, use_header_stamps),
+    return (header_stamp_ns(msg.header, receive_ns, use_header_stamps),
             float(msg.linear_acceleration.z))
 
 
@@ -73,7 +63,7 @@ def odometry_xyt_of(msg: Any, receive_ns: int, use_header_stamps: bool = True
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     yaw = float(yaw_from_quaternion(np.array([[q.x, q.y, q.z, q.w]], dtype=float))[0])
     frame = str(msg.header.frame_id).lstrip("/") or "odom"
-    return (stamp_ns_of(msg.header, receive_ns, use_header_stamps), float(p.x), float(p.y),
+    return (header_stamp_ns(msg.header, receive_ns, use_header_stamps), float(p.x), float(p.y),
             yaw, frame)
 
 

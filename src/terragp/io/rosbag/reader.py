@@ -48,6 +48,7 @@ __all__ = [
     "topic_connections",
     "iterate_messages",
     "message_stamp",
+    "header_stamp_ns",
     "check_monotonic",
     "strip_frame",
     "recorded_meta",
@@ -252,11 +253,17 @@ def iterate_messages(reader: Any, bag: Path, handlers: dict[str, Handler],
 def message_stamp(header: Any, t_ns: int, cfg: Config) -> int:
     """``header.stamp`` in ns, or the receive time ``t_ns`` when the stamp is zero, there is no
     header, or ``timing.use_header_stamps`` is false."""
-    if cfg.timing.use_header_stamps and header is not None:
+    return header_stamp_ns(header, t_ns, cfg.timing.use_header_stamps)
+
+
+def header_stamp_ns(header: Any, t_ns: int, use_header_stamps: bool = True) -> int:
+    """:func:`message_stamp` with ``timing.use_header_stamps`` given as a flag (the live nodes
+    read it from a ROS parameter)."""
+    if use_header_stamps and header is not None:
         s = stamp_of(header.stamp)
         if s > 0:
             return s
-    return t_ns
+    return int(t_ns)
 
 
 def check_monotonic(stamps: np.ndarray, bag: Path, topic: str) -> None:
