@@ -16,6 +16,7 @@ from terragp._linalg import (
     sym_lower_rowsums,
     sym_matvec,
 )
+from terragp.errors import InputError
 from terragp.gp import GPClassifier, LogMean, berczi_kernel
 from terragp.gp import inference as inf
 from terragp.gp.inducing import kmeans_plusplus_inducing
@@ -124,7 +125,20 @@ def test_kmeanspp_equals_scikit_learn(rng):
 
     X = rng.normal(size=(300, 4))
     for seed in (0, 7):
-        gen = np.random.default_rng(seed)
         sk_seed = int(np.random.default_rng(seed).integers(2**31))
-        _, ref = kmeans_plusplus(X, 25, random_state=sk_seed)
-        np.testing.assert_array_equal(kmeans_plusplus_inducing(X, 25, gen), ref)
+        for trials in (1, 3, None):  # None: scikit-learn's greedy default, 2 + log m
+            _, ref = kmeans_plusplus(X, 25, random_state=sk_seed, n_local_trials=trials)
+            got = kmeans_plusplus_inducing(X, 25, np.random.default_rng(seed),
+                                           n_local_trials=trials)
+            np.testing.assert_array_equal(got, ref)
+    # the default is one draw per centre, and it differs from the greedy choice
+    one = kmeans_plusplus_inducing(X, 25, 0)
+    np.testing.assert_array_equal(one, kmeans_plusplus_inducing(X, 25, 0, n_local_trials=1))
+    assert not np.array_equal(one, kmeans_plusplus_inducing(X, 25, 0, n_local_trials=None))
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])
+def test_kmeanspp_rejects_bad_trials(bad):
+    with pytest.raises(InputError, match="n_local_trials"):
+        kmeans_plusplus_inducing(np.zeros((10, 2)) + np.arange(10)[:, None], 3, 0,
+                                 n_local_trials=bad)

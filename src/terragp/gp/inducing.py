@@ -3,10 +3,12 @@
 Both pick ``m`` of the training inputs (so a model with ``m = n`` has the training inputs
 themselves, and a sparse model equals the exact one):
 
-- :func:`kmeans_plusplus_inducing`: the greedy k-means++ seeding of Arthur & Vassilvitskii
-  (2007), the same indices as scikit-learn's :func:`sklearn.cluster.kmeans_plusplus` for the
-  same seed, computed without its per-step checks (the points returned are training inputs,
-  not cluster centres);
+- :func:`kmeans_plusplus_inducing`: the k-means++ seeding of Arthur & Vassilvitskii (2007),
+  by default their D^2 sampling with one draw per centre (``n_local_trials=1``), or the greedy
+  variant that keeps the best of ``2 + log m`` draws (scikit-learn's default); the same indices
+  as :func:`sklearn.cluster.kmeans_plusplus` with the same ``n_local_trials`` and seed,
+  computed without its per-step checks (the points returned are training inputs, not cluster
+  centres);
 - :func:`pivoted_cholesky_inducing`: the greedy pivoted Cholesky of ``K(X, X)`` (Harbrecht,
   Peters & Schneider 2012; Fine & Scheinberg 2001): each step takes the input with the largest
   remaining conditional variance ``diag(K - Q)``, ``Q`` the Nystroem approximation on the inputs
@@ -30,7 +32,8 @@ __all__ = ["INDUCING_METHODS", "kmeans_plusplus_inducing", "pivoted_cholesky_ind
 INDUCING_METHODS = ("kmeans++", "pivoted_cholesky")
 
 
-def kmeans_plusplus_inducing(X: np.ndarray, m: int, random_state: RNGLike = 0) -> np.ndarray:
+def kmeans_plusplus_inducing(X: np.ndarray, m: int, random_state: RNGLike = 0,
+                             n_local_trials: int | None = 1) -> np.ndarray:
     """Indices of ``m`` training inputs chosen by k-means++ seeding.
 
     Parameters
@@ -39,6 +42,14 @@ def kmeans_plusplus_inducing(X: np.ndarray, m: int, random_state: RNGLike = 0) -
     m : int
         ``1 <= m <= n``; ``m == n`` returns ``arange(n)``.
     random_state : int, Generator or None
+    n_local_trials : int or None
+        Draws per centre, the best kept (the one that lowers the k-means potential most).
+        ``1`` (default) is Arthur & Vassilvitskii's D^2 sampling; ``None`` is the greedy
+        ``2 + int(log m)`` of scikit-learn. Greedy seeding is the better start for k-means
+        clustering, but inducing inputs need a spread of the inputs, not cluster centres: on
+        the seed-000 problem of ``benchmarks/sparse_classifier.py`` (n 6800, m 500) one draw
+        gave a higher FITC-Laplace LML on three of three seeds, test ROC AUC within 0.001,
+        in half the time (0.22 s -> 0.10 s of CPU, one BLAS thread).
 
     Returns
     -------
@@ -49,8 +60,13 @@ def kmeans_plusplus_inducing(X: np.ndarray, m: int, random_state: RNGLike = 0) -
     n = X.shape[0]
     if m == n:
         return np.arange(n)
+    if n_local_trials is not None and (isinstance(n_local_trials, bool) or not isinstance(
+            n_local_trials, (int, np.integer)) or n_local_trials < 1):
+        raise InputError(f"n_local_trials must be an integer >= 1 or None, got "
+                         f"{n_local_trials!r}")
     rng = as_generator(random_state)
-    idx = _greedy_kmeans_plusplus(X, m, np.random.RandomState(int(rng.integers(2**31))))
+    trials = 2 + int(np.log(m)) if n_local_trials is None else int(n_local_trials)
+    idx = _kmeans_plusplus(X, m, np.random.RandomState(int(rng.integers(2**31))), trials)
     if np.unique(idx).size < m:  # duplicated rows can be drawn twice: fill with unused rows
         seen = list(dict.fromkeys(idx.tolist()))
         rest = np.setdiff1d(np.arange(n), seen)
@@ -58,15 +74,16 @@ def kmeans_plusplus_inducing(X: np.ndarray, m: int, random_state: RNGLike = 0) -
     return idx
 
 
-def _greedy_kmeans_plusplus(X: np.ndarray, m: int, rs: np.random.RandomState) -> np.ndarray:
-    """Greedy k-means++ seeding (Arthur & Vassilvitskii 2007; ``2 + log m`` local trials per
-    centre), step for step scikit-learn's ``_kmeans_plusplus`` with unit sample weights and
-    the same draws from ``rs``, so the indices are the ones
-    ``sklearn.cluster.kmeans_plusplus(X, m, random_state=seed)`` returns; without its
-    per-step argument checks, which cost most of its time for a few hundred centres.
+def _kmeans_plusplus(X: np.ndarray, m: int, rs: np.random.RandomState,
+                     trials: int) -> np.ndarray:
+    """k-means++ seeding (Arthur & Vassilvitskii 2007) with ``trials`` draws per centre, step
+    for step scikit-learn's ``_kmeans_plusplus`` with unit sample weights and the same draws
+    from ``rs``, so the indices are the ones
+    ``sklearn.cluster.kmeans_plusplus(X, m, random_state=seed, n_local_trials=trials)``
+    returns; without its per-step argument checks, which cost most of its time for a few
+    hundred centres.
     """
     n = X.shape[0]
-    trials = 2 + int(np.log(m))
     w = np.ones(n)
     xsq = np.einsum("ij,ij->i", X, X)
     Xt = np.ascontiguousarray(X.T)  # [d, n]
