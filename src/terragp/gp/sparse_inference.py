@@ -211,9 +211,12 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
         The factor ``L_A`` of a nearby posterior (an incremental update's previous fit): the
         Newton steps then solve ``A x = v`` by conjugate gradients preconditioned with it, O(N M)
         per iteration, instead of forming and factorising ``A`` (O(N M^2)). Without it the
-        same happens once a step has moved the latent by less than 0.25 (the last factor is the
-        preconditioner). The mode is the same fixed point either way, and the posterior is
-        factorised once at it.
+        first step factorises ``A`` and every later one is solved so, preconditioned by the
+        last factor (a step whose CG does not converge in :data:`_CG_MAX_ITER` iterations
+        factorises after all). The solves are inexact (relative residual :data:`_CG_RTOL`),
+        but the step is formed from the gradient, so the mode is the same fixed point; the
+        posterior is factorised once at it, and that factor's exact Newton step must pass the
+        stopping rule too (else Newton goes on from there).
     """
     n = prior.n
     a = np.zeros(n) if a0 is None else np.array(a0, dtype=float)
@@ -224,46 +227,71 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
         return -0.5 * float(a_ @ Ka_) + float(np.sum(likelihood.derivatives(y, Ka_ + m)[0]))
 
     psi = psi_of(a, Ka)
-    converged = False
     it = 0
-    LA_pre, df = precond_LA, (0.0 if precond_LA is not None else np.inf)
-    while it < max_iter:
-        it += 1
-        _, d1, d2, d3 = likelihood.derivatives(y, f)
-        W, _ = positive_W(d2, d3)  # RW Alg. 3.1, line 4
-        b = W * (f - m) + d1  # line 6
-        if LA_pre is None or (df > _CG_AFTER_DF and precond_LA is None):
-            wood = _woodbury(prior, W)  # line 5 (B through A)
-            a_new = b - wood.R(prior.V, prior.matvec(b))  # line 7: a = b - R Kt b
-            LA_pre = wood.LA
-        else:  # near the mode W hardly changes: the last factor preconditions CG on A
-            Rx, LA_new = _R_cg(prior, W, LA_pre, prior.matvec(b))
-            a_new = b - Rx
-            LA_pre = LA_pre if LA_new is None else LA_new
-        da = a_new - a
-        Kda = prior.matvec(da)
-        # step halving: Psi must not decrease
-        step, a_try, Ka_try, psi_try = halving_step(a, Ka, da, Kda, psi, psi_of)
-        df = float(np.max(np.abs(step * Kda))) if n else 0.0
-        gain = psi_try - psi
-        a, Ka, psi = a_try, Ka_try, psi_try
-        f = Ka + m
-        if gain < tol and df < math.sqrt(tol):
-            converged = True
+    LA_pre = precond_LA
+    while True:
+        converged, by_cg = False, False
+        while it < max_iter:
+            it += 1
+            _, d1, d2, d3 = likelihood.derivatives(y, f)
+            W, _ = positive_W(d2, d3)  # RW Alg. 3.1, line 4
+            # Lines 6-7, a_new = b - R Kt b with b = W (f - m) + d1, as the step from the
+            # gradient g = dPsi/df = d1 - a (RW eq. 3.12, Kt^-1 (f - m) = a): since
+            # R Kt W = W - R, a_new - a = g - R Kt g. In this form an approximate R (a CG
+            # solve) still has its fixed point at g = 0, the mode (inexact Newton).
+            g = d1 - a
+            Kg = prior.matvec(g)
+            if LA_pre is None:
+                wood = _woodbury(prior, W)  # line 5 (B through A)
+                da = g - wood.R(prior.V, Kg)
+                LA_pre, by_cg = wood.LA, False
+            else:  # the last factor preconditions CG on A
+                Rx, LA_new = _R_cg(prior, W, LA_pre, Kg)
+                da = g - Rx
+                LA_pre, by_cg = (LA_pre, True) if LA_new is None else (LA_new, False)
+            Kda = prior.matvec(da)
+            # step halving: Psi must not decrease
+            step, a_try, Ka_try, psi_try = halving_step(a, Ka, da, Kda, psi, psi_of)
+            df = float(np.max(np.abs(step * Kda))) if n else 0.0
+            gain = psi_try - psi
+            a, Ka, psi = a_try, Ka_try, psi_try
+            f = Ka + m
+            if gain < tol and df < math.sqrt(tol):
+                converged = True
+                break
+            if by_cg and step < 1.0:
+                LA_pre = None  # a CG step that had to be shortened: factorise the next one
+        post = sparse_laplace_binary_at_mode(prior, y, m, likelihood, a, f, n_newton=it,
+                                             converged=converged)
+        if not (converged and by_cg) or _at_mode(post, prior, tol):
             break
+        LA_pre = post.wood.LA  # an inexact step stalled short of the mode: go on from here
     if not converged:
         warnings.warn(
             f"sparse Laplace mode finding stopped after {max_iter} Newton iterations without "
             f"reaching tol={tol:g}; increase max_iter_newton or check the hyperparameters",
             ConvergenceWarning, stacklevel=3)
-    return sparse_laplace_binary_at_mode(prior, y, m, likelihood, a, f, n_newton=it,
-                                         converged=converged)
+    return post
 
 
-#: Newton steps whose previous step moved the latent by less than this solve with CG.
-_CG_AFTER_DF = 0.25
+def _at_mode(post: SparseLaplacePosterior, prior: FITCPrior, tol: float) -> bool:
+    """Whether the exact Newton step at ``post.f_hat`` (from the factor the posterior formed
+    there, O(N M)) passes the stopping rule: predicted gain ``g^T Kt da / 2`` below ``tol``
+    and latent change ``|Kt da|`` below ``sqrt(tol)``. A step solved by CG can stall (the
+    halving line search shortens it) before the mode; the exact step cannot."""
+    g = post.grad - post.a
+    Kda = prior.matvec(g - post.wood.R(prior.V, prior.matvec(g)))
+    return (0.5 * float(g @ Kda) < tol
+            and (float(np.max(np.abs(Kda))) if Kda.size else 0.0) < math.sqrt(tol))
+
+
 #: CG iterations before a step factorises ``A`` after all (about the cost of one ``dsyrk``).
 _CG_MAX_ITER = 30
+#: Relative residual of a Newton step's CG solve. The step is formed from the gradient, so an
+#: inexact solve moves the iterates, not the mode (inexact Newton, Dembo, Eisenstat & Steihaug
+#: 1982); the stopping rule and, after it, the exact step at the mode (:func:`_at_mode`)
+#: decide convergence.
+_CG_RTOL = 1e-6
 
 
 def _R_cg(prior: FITCPrior, W: np.ndarray, LA0: np.ndarray, x: np.ndarray
@@ -279,7 +307,7 @@ def _R_cg(prior: FITCPrior, W: np.ndarray, LA0: np.ndarray, x: np.ndarray
         return v + V @ (r * (V.T @ v))
 
     t0 = cho_solve(LA0, rhs)
-    t, _, ok = conjugate_gradients(A_mv, rhs, t0, 1e-12, _CG_MAX_ITER,
+    t, _, ok = conjugate_gradients(A_mv, rhs, t0, _CG_RTOL, _CG_MAX_ITER,
                                    precond=lambda v: cho_solve(LA0, v))
     LA = None
     if not ok:  # far from the preconditioner: factorise this once
