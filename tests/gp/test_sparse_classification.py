@@ -260,3 +260,29 @@ def test_lml_gradient_with_ard_and_white_kernels_matches_finite_differences():
                        max_iter_newton=300, random_state=0).fit(X, y)
     assert est.kernel_.n_dims == 5
     _fd_check(est)
+
+
+@pytest.mark.parametrize("likelihood", LIKELIHOODS)
+@pytest.mark.parametrize("rtol", [1e-2, 1e-4, None])
+def test_inexact_cg_newton_steps_reach_the_same_mode(monkeypatch, likelihood, rtol):
+    # Newton steps after the first are CG solves formed from the gradient; however loose the
+    # solve, Newton stops at the mode of tight solves within the stopping rule's tolerance
+    # (latent change 1e-5): the exact step at the end must pass the rule too. With the
+    # default relative residual it is the same mode to round-off.
+    from terragp.gp import sparse_inference as si
+
+    X, y, Xs = _binary(n=400, d=4, seed=3)
+    monkeypatch.setattr(si, "_CG_RTOL", 1e-13)
+    ref = _clf(likelihood=likelihood, n_inducing=40, random_state=0).fit(X, y)
+    if rtol is not None:
+        monkeypatch.setattr(si, "_CG_RTOL", rtol)
+    else:
+        monkeypatch.undo()
+    loose = _clf(likelihood=likelihood, n_inducing=40, random_state=0).fit(X, y)
+    lml_tol, p_tol = (1e-4, 1e-5) if rtol is not None else (1e-9, 1e-9)
+    assert loose.log_marginal_likelihood_value_ == pytest.approx(
+        ref.log_marginal_likelihood_value_, abs=lml_tol)
+    np.testing.assert_allclose(loose.predict_proba(Xs), ref.predict_proba(Xs), atol=p_tol)
+    np.testing.assert_allclose(loose.posterior_.f_hat, ref.posterior_.f_hat, atol=1e-4)
+    # and the certificate is what holds it: the exact step at the returned mode is tiny
+    assert si._at_mode(loose.posterior_, loose.fitc_prior_, 1e-10)
