@@ -72,8 +72,11 @@ def _play_into(args: list[str], params: dict[str, str], demo) -> tuple[Listener,
                         wait_timeout_s=30)
         n = play["published"]["/camera/points"]
         assert n == demo["sim"]["n_clouds"]
+        # all mapped, and no cell waiting for a refresh (the map thread refreshes between
+        # clouds): the live map is then the offline map
         assert listener.wait(lambda s: s.status and s.status[-1]["n_clouds"] >= n
-                             and s.status[-1]["pending_clouds"] == 0, 90), \
+                             and s.status[-1]["pending_clouds"] == 0
+                             and s.status[-1]["stale_cells"] == 0, 90), \
             f"the node mapped {listener.status[-1] if listener.status else 'nothing'}"
     finally:
         summary = stop_node(proc)

@@ -1,4 +1,6 @@
-"""The live map (one cloud at a time) is the offline map cut by visit, on the same grid."""
+"""The live map (one cloud at a time) is the offline map cut by visit, on the same grid: after
+every cloud without a refresh budget, and after :meth:`flush` with one; the budget bounds what a
+cloud cuts."""
 
 from __future__ import annotations
 
@@ -32,9 +34,10 @@ def demo():
     return log, model, clouds, stamps
 
 
-def _live(model, clouds, stamps, extent=None, predict=True):
+def _live(model, clouds, stamps, extent=None, predict=True, refresh_points=None):
     lm = LiveTraversabilityMap(model.patch_config, model.representation,
-                               model.predict_proba if predict else None, 0.5, extent)
+                               model.predict_proba if predict else None, 0.5, extent,
+                               refresh_points=refresh_points)
     for c, s in zip(clouds, stamps, strict=True):
         lm.add_cloud(c, s)
     return lm
@@ -87,3 +90,98 @@ def test_bad_input(demo):
         lm.add_cloud(np.zeros((3, 2)), stamps[2])
     with pytest.raises(InputError, match="height_reference"):
         LiveTraversabilityMap(PatchConfig(height_reference="pose"), "height", None)
+
+
+def _same_map(a, b, tol=1e-12):
+    assert np.array_equal(a.x_m, b.x_m) and np.array_equal(a.y_m, b.y_m)
+    assert np.array_equal(np.isfinite(a.p_per_heading), np.isfinite(b.p_per_heading))
+    assert np.nanmax(np.abs(a.p_per_heading - b.p_per_heading)) <= tol
+
+
+def _spy_cuts(lm):
+    """Record the cells of every cut of ``lm`` (a list per call)."""
+    seen = []
+    cut = lm._cut
+
+    def spy(cells, clouds):
+        seen.append(cells.copy())
+        return cut(cells, clouds)
+    lm._cut = spy
+    return seen
+
+
+def test_budget_bounds_each_cloud_and_flush_gives_the_exact_map(demo):
+    log, model, clouds, stamps = demo
+    exact = _live(model, clouds, stamps)
+    assert exact.stale_cells == 0
+    budget = 3000
+    lm = LiveTraversabilityMap(model.patch_config, model.representation, model.predict_proba,
+                               0.5, refresh_points=budget)
+    cut = _spy_cuts(lm)
+    stale = []
+    for c, s in zip(clouds, stamps, strict=True):
+        cut.clear()
+        r = lm.add_cloud(c, s)
+        stale.append(r["stale_cells"])
+        assert r["stale_cells"] == lm.stale_cells
+        # within the budget, or the one nearest cell alone
+        assert r["cost_points"] <= budget or r["refreshed_cells"] == 1, r
+        cells = {tuple(v) for v in np.concatenate(cut)} if cut else set()
+        assert len(cells) == r["refreshed_cells"]  # only the refreshed cells are cut
+        assert r["visit_cells"] <= r["refreshed_cells"]
+        assert r["fallback_cells"] <= r["refreshed_cells"]
+    assert max(stale) > 20  # the budget did hold cells back
+    known = np.sum(np.isfinite(lm.current().probability))
+    assert known < np.sum(np.isfinite(exact.current().probability))  # stale: not yet known
+    f = lm.flush()
+    assert f["stale_cells"] == 0 and lm.stale_cells == 0 and f["refreshed_cells"] == stale[-1]
+    _same_map(lm.current(), exact.current())
+    assert lm.flush()["refreshed_cells"] == 0  # nothing left
+
+
+def test_refresh_takes_the_stale_cells_nearest_to_the_robot(demo):
+    _, model, clouds, stamps = demo
+    lm = LiveTraversabilityMap(model.patch_config, model.representation, model.predict_proba,
+                               0.5, refresh_points=1)  # one cell per cloud
+    robot = np.array([2.0, -1.0])
+    for c, s in zip(clouds[:8], stamps[:8], strict=True):
+        assert lm.add_cloud(c, s, robot_xy=robot)["refreshed_cells"] == 1
+    cut = _spy_cuts(lm)
+    for _ in range(3):
+        sx, sy = np.nonzero(lm._stale())
+        d = np.hypot(*(lm._centres(sx, sy)[:, :2] - robot).T)
+        cut.clear()
+        assert lm.refresh(1)["refreshed_cells"] == 1
+        (cell,) = {tuple(v) for v in np.concatenate(cut)}
+        here = d[(sx == cell[0]) & (sy == cell[1])]
+        assert here.size == 1 and here[0] == d.min()
+
+
+def test_budgeted_map_with_a_model_swap_then_flush(demo):
+    _, model, clouds, stamps = demo
+    lm = _live(model, clouds[:10], stamps[:10], predict=False, refresh_points=2000)
+    snap = lm.snapshot()
+    per = lm.predict_snapshot(snap, model.predict_proba)
+    lm.add_cloud(clouds[10], stamps[10])
+    lm.set_model(model.predict_proba, snap, per)
+    lm.flush()
+    _same_map(lm.current(), _live(model, clouds[:11], stamps[:11]).current())
+
+
+def test_budget_input_errors(demo):
+    _, model, clouds, stamps = demo
+    for bad in (0, -5, 2.5, True):
+        with pytest.raises(InputError, match="refresh_points"):
+            LiveTraversabilityMap(model.patch_config, "height", None, refresh_points=bad)
+    lm = LiveTraversabilityMap(model.patch_config, "height", None)
+    with pytest.raises(InputError, match="robot_xy"):
+        lm.add_cloud(clouds[0], stamps[0], robot_xy=[1.0, 2.0, 3.0])
+    with pytest.raises(InputError, match="max_points"):
+        lm.refresh(0)
+
+
+def test_the_node_maps_with_the_default_budget():
+    from terragp.ros2.traversability_node import NodeSettings
+    from terragp.terrain.live_map import DEFAULT_REFRESH_POINTS
+
+    assert NodeSettings().refresh_points == DEFAULT_REFRESH_POINTS

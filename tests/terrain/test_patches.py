@@ -242,3 +242,68 @@ def test_patch_set_at_every_heading(tiny_log):
         build_patch_set(tiny_log, show_progress=False, n_headings=0)
     with pytest.raises(InputError, match="representation"):
         ps4.features_at_headings("colour")
+
+
+def _both_cuts(points, pos, yaw, cfg):
+    from terragp.terrain.patches import _extract, _extract_batched
+
+    return _extract(points, pos, yaw, cfg), _extract_batched(points, pos, yaw, cfg)
+
+
+def _assert_same_cut(a, b):
+    (h1, c1), (h2, c2) = a, b
+    assert np.array_equal(c1, c2)  # the same points in the same cells
+    assert np.array_equal(np.isnan(h1), np.isnan(h2))
+    if np.isfinite(h1).any():
+        assert np.nanmax(np.abs(h1 - h2)) <= 1e-12
+
+
+@pytest.mark.parametrize("case", ["continuous", "lattice", "pose_reference", "far", "sparse"])
+def test_batched_cut_gives_the_loops_patches(case):
+    """``_extract_batched`` (the live map's cut) = ``_extract`` (every offline patch): the same
+    counts and complete cells everywhere, the same medians within 1e-12, on continuous clouds,
+    clouds on a lattice of cell borders with tied heights, per-pose headings, the pose
+    reference with an offset, poses outside the cloud and thin clouds."""
+    rng = np.random.default_rng(7)
+    cfg = PatchConfig()
+    xs = np.arange(-3.25, 3.5, 0.5)
+    X, Y = np.meshgrid(xs, xs, indexing="ij")
+    grid = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)  # 169 > one block
+    heads = np.broadcast_to(2 * np.pi * np.arange(8) / 8, (grid.shape[0], 8))
+    if case == "continuous":
+        P = np.c_[rng.uniform(-4, 4, (40_000, 2)), rng.normal(0.0, 0.3, 40_000)]
+        pos, yaw = grid, heads
+    elif case == "lattice":  # points on cell borders, heights tied within cells
+        P = np.c_[np.round(rng.uniform(-4, 4, (30_000, 2)) / 0.125) * 0.125,
+                  np.round(rng.normal(0.0, 0.3, 30_000), 2)]
+        pos, yaw = grid, heads
+    elif case == "pose_reference":  # per-pose yaws, as build_patch_set cuts them
+        cfg = PatchConfig(height_reference="pose", ground_offset_m=0.3, min_points_per_cell=5)
+        P = np.c_[rng.uniform(-4, 4, (40_000, 2)), rng.normal(0.0, 0.3, 40_000)]
+        pos = np.c_[rng.uniform(-4, 4, (120, 2)), rng.normal(0.0, 0.2, 120)]
+        yaw = rng.uniform(-4, 4, (120, 3))
+    elif case == "far":
+        P = np.c_[rng.uniform(-4, 4, (5_000, 2)), rng.normal(0.0, 0.3, 5_000)]
+        pos, yaw = grid + [100.0, 0.0, 0.0], heads
+    else:  # a few points: many incomplete cells
+        P = np.c_[rng.uniform(-4, 4, (1_500, 2)), rng.normal(0.0, 0.3, 1_500)]
+        pos, yaw = grid, heads
+    a, b = _both_cuts(P, pos, yaw, cfg)
+    _assert_same_cut(a, b)
+    if case in ("continuous", "lattice", "pose_reference"):
+        assert np.all(np.isfinite(a[0]), axis=2).sum() > 100  # complete patches compared
+
+
+def test_batched_flag_of_extract_patches_at_headings():
+    from terragp.terrain.patches import extract_patches_at_headings
+
+    rng = np.random.default_rng(3)
+    P = np.c_[rng.uniform(-2, 2, (8_000, 2)), rng.normal(0.0, 0.2, 8_000)]
+    pos = np.c_[rng.uniform(-1.5, 1.5, (40, 2)), np.zeros(40)]
+    hd = 0.3 + 2 * np.pi * np.arange(6) / 6
+    loop = extract_patches_at_headings(P, pos, hd)
+    fast = extract_patches_at_headings(P, pos, hd, batched=True)
+    assert loop[0].shape == fast[0].shape == (6, 40, 25)
+    _assert_same_cut(loop, fast)
+    with pytest.raises(InputError, match="no finite points"):
+        extract_patches_at_headings(np.full((4, 3), np.nan), pos, hd, batched=True)

@@ -32,7 +32,10 @@ Publishes:
     ``learning``, ``n_clouds``, ``last_update_ns`` (stamp
     of the last mapped cloud), ``last_update_wall`` (UNIX s), ``map_latency_ms`` (cloud
     received to map published), ``update_ms`` (the map update), ``coverage``,
-    ``help_requests``, ``pending_clouds``.
+    ``help_requests``, ``pending_clouds``, ``stale_cells`` (map cells whose patches wait for
+    a refresh: each cloud refreshes those nearest to the robot within ``map.refresh_points``
+    points, the map thread refreshes more whenever no cloud waits, and all at shutdown; 0
+    means the map is the offline map of the clouds so far).
 
 Learning (``learn``): a background thread (:class:`_Learner`) cuts the labelled patches of the
 recent clouds as training does (:func:`terragp.terrain.build_patch_set`: driven patches
@@ -110,6 +113,11 @@ class NodeSettings:
         map's for the same extent); default a grid that grows with the clouds.
     n_headings : int
         ``map.n_headings`` (8).
+    refresh_points : int
+        ``map.refresh_points``: each cloud refreshes the stale cells nearest to the robot
+        within this budget of points
+        (:class:`~terragp.terrain.live_map.LiveTraversabilityMap`), which bounds the update;
+        0: every stale cell with every cloud.
     help_entropy_threshold : float
         ``help.entropy_threshold``: ask when the best question's normalized entropy reaches it.
     help_ahead_m : float
@@ -133,6 +141,7 @@ class NodeSettings:
     resolution_m: float = 0.5
     extent: tuple[float, float, float, float] | None = None
     n_headings: int = 8
+    refresh_points: int = 100_000  # live_map.DEFAULT_REFRESH_POINTS (not imported: heavy)
     help_entropy_threshold: float = 0.8
     help_ahead_m: float = 3.0
     help_period_s: float = 1.0
@@ -155,6 +164,9 @@ class NodeSettings:
             raise InputError(f"map.extent must be [xmin, xmax, ymin, ymax], got {self.extent}")
         if self.min_labels_per_class < 1:
             raise InputError("learn.min_labels_per_class must be >= 1")
+        if self.refresh_points < 0:
+            raise InputError(f"map.refresh_points={self.refresh_points} must be >= 0 (0: no "
+                             "budget)")
 
 
 # ------------------------------------------------------------------------------ the data
@@ -461,6 +473,9 @@ def _declare(node: Any, cfg: Config, s: NodeSettings) -> tuple[Config, NodeSetti
                                                   desc("map cell (m)")).value),
         extent=((float(ext[0]), float(ext[1]), float(ext[2]), float(ext[3]))
                 if len(ext) == 4 else None),
+        refresh_points=int(node.declare_parameter(
+            "map.refresh_points", s.refresh_points,
+            desc("points a cloud's refresh may cut; 0 = all stale cells")).value),
         help_entropy_threshold=float(node.declare_parameter(
             "help.entropy_threshold", s.help_entropy_threshold, desc("normalized")).value),
         help_ahead_m=float(node.declare_parameter("help.ahead_m", s.help_ahead_m,
@@ -507,7 +522,7 @@ class _TraversabilityNode:
         self.lmap = LiveTraversabilityMap(
             pcfg, model.representation if model is not None else "height",
             model.predict_proba if model is not None else None, self.s.resolution_m,
-            self.s.extent, 0.0, self.s.n_headings)
+            self.s.extent, 0.0, self.s.n_headings, self.s.refresh_points or None)
         self.model = model
         self.learner = (_Learner(self.data, self.lmap, model, self.s, self._on_model)
                         if self.s.learn else None)
@@ -523,7 +538,8 @@ class _TraversabilityNode:
                                                      STATUS_TOPIC, reliable_qos(10))
         self.stats: dict[str, Any] = {"n_clouds": 0, "last_update_ns": None,
                                       "last_update_wall": None, "map_latency_ms": None,
-                                      "update_ms": None, "coverage": 0.0, "help_requests": 0}
+                                      "update_ms": None, "coverage": 0.0, "help_requests": 0,
+                                      "stale_cells": 0}
         self.update_ms: list[float] = []
         self.latency_ms: list[float] = []
         self._last_help = -np.inf
@@ -568,7 +584,8 @@ class _TraversabilityNode:
                     if self._model_changed.is_set():
                         self._model_changed.clear()
                         self.publish_map(time.monotonic())
-                    self._stop.wait(0.02)
+                    if not self.refresh_stale():
+                        self._stop.wait(0.02)
             except Exception as err:
                 if self._stop.is_set():
                     return
@@ -582,14 +599,30 @@ class _TraversabilityNode:
         ready = self.data.ready(flush)
         if not ready:
             return False
+        pose = self.data.latest_pose()
         for stamp, pts, _ in ready:
             t0 = time.perf_counter()
             with limit_blas_threads(1):
-                self.lmap.add_cloud(pts, stamp)
+                r = self.lmap.add_cloud(pts, stamp, None if pose is None else pose[0][:2])
             self.update_ms.append(1e3 * (time.perf_counter() - t0))
             self.stats["last_update_ns"] = int(stamp)
             self.stats["n_clouds"] += 1
+            self.stats["stale_cells"] = r["stale_cells"]
         self.publish_map(ready[-1][2])
+        return True
+
+    def refresh_stale(self, everything: bool = False) -> bool:
+        """Refresh stale map cells (one budget's worth, or all); publish; True if any were."""
+        from terragp._threads import limit_blas_threads
+
+        if self.lmap.stale_cells == 0:
+            return False
+        with limit_blas_threads(1):
+            r = (self.lmap.flush() if everything
+                 else self.lmap.refresh(self.s.refresh_points or None))
+        self.stats["stale_cells"] = r["stale_cells"]
+        if r["refreshed_cells"]:
+            self.publish_map(time.monotonic())
         return True
 
     def publish_map(self, t_recv: float) -> None:
@@ -658,7 +691,7 @@ class _TraversabilityNode:
                 "learning": self.learner is not None, "pending_clouds": pending,
                 "dropped_clouds": len(self.data.dropped), "received": dict(self.data.counts),
                 "last_dropped": self.data.dropped[-1] if self.data.dropped else None,
-                **self.stats}
+                **self.stats, "stale_cells": self.lmap.stale_cells}
 
     def publish_status(self) -> None:
         from terragp.ros2._convert import string_msg
@@ -672,6 +705,7 @@ class _TraversabilityNode:
             self._thread.join(timeout=30)
         while self.map_ready(flush=True):
             pass
+        self.refresh_stale(everything=True)
         if self.learner is not None:
             self.learner.stop.set()
             if self.learner.thread.is_alive():

@@ -3,21 +3,34 @@
 :class:`LiveTraversabilityMap` holds the map of :func:`terragp.terrain.maps.map_demonstration`
 (patches cut by visit, :func:`terragp.terrain.maps.map_patches_by_visit` with
 ``choose="densest"`` and the fallback to all clouds) and keeps it up to date as placed clouds
-arrive, without recomputing what a new cloud cannot change:
+arrive, without recomputing what a new cloud cannot change. A new cloud ``k`` makes cells
+*stale*:
 
-1. the cells a new cloud ``k`` has more points in than their visit cloud so far (ties: the
-   latest, as offline) take ``k`` as their visit; their patches at every heading are cut again
-   from clouds ``k - history_frames + 1 .. k``;
-2. the (cell, heading) pairs whose visit patch is incomplete and that lie within a patch
-   radius (``half_m * sqrt(2)``, the box :func:`terragp.terrain.patches.extract_patches`
-   searches) of a point of cloud ``k`` are cut again from all clouds;
-3. only patches that changed are predicted again.
+1. the cells ``k`` has at least as many points in as their visit cloud so far (ties: the
+   latest, as offline) take ``k`` as their visit; their patches at every heading are to be cut
+   again from clouds ``k - history_frames + 1 .. k``;
+2. the cells with a heading whose visit patch is incomplete and within a patch radius
+   (``half_m * sqrt(2)``, the box :func:`terragp.terrain.patches.extract_patches` searches) of
+   a point of ``k`` are to be cut again from all clouds at those headings.
 
-A patch depends on the points within that radius only, so after the last cloud the map is the
-offline map of the same clouds on the same grid (up to the order of a median's ties). The grid
-is either fixed (``extent``: the cells of :func:`terragp.terrain.maps.traversability_map` for
-that extent) or grows with the clouds on the lattice of ``resolution_m`` anchored at
-``(0, 0)`` of ``odom``.
+Each cloud then *refreshes* (cuts, and predicts what changed) the stale cells nearest to the
+robot, as many as a budget of ``refresh_points`` points allows (a cell's cost: the points in
+its patches' search boxes, counted per map cell, over its visit's window for a new visit and
+over all clouds for a fallback; the nearest cell is refreshed even alone over the budget); the
+others keep their last patches and wait (:attr:`LiveTraversabilityMap.stale_cells`). The
+cost of a cut is nearly proportional to those points (times the headings), not to the cells:
+where the robot came back, one cell's fallback can hold a hundred clouds.
+:meth:`LiveTraversabilityMap.refresh` refreshes more (the node does it whenever no cloud
+waits) and :meth:`LiveTraversabilityMap.flush` all (the node: at shutdown). With
+``refresh_points=None`` every cloud refreshes every stale cell.
+A cell with fewer than ``min_points_per_cell`` points, whose patches can never be complete,
+is never stale: it waits, unknown, for more points.
+
+A patch depends on the points within that radius only, so once no cell is stale the map is
+the offline map of the same clouds on the same grid (up to the order of a median's ties:
+within ``1e-12``). The grid is either fixed (``extent``: the cells of
+:func:`terragp.terrain.maps.traversability_map` for that extent) or grows with the clouds on
+the lattice of ``resolution_m`` anchored at ``(0, 0)`` of ``odom``.
 
 A model swap (:meth:`LiveTraversabilityMap.set_model`, with predictions made elsewhere from
 :meth:`snapshot`) re-predicts only the cells changed since the snapshot: the learner's thread
@@ -38,13 +51,28 @@ from terragp.terrain.maps import DEFAULT_N_HEADINGS, TraversabilityMap, _grid_ax
 from terragp.terrain.patches import PatchConfig, extract_patches_at_headings
 from terragp.terrain.uncertainty import normalized_entropy
 
-__all__ = ["GROW_MARGIN_CELLS", "LiveTraversabilityMap", "MapSnapshot", "Predictor"]
+__all__ = ["DEFAULT_REFRESH_POINTS", "GROW_MARGIN_CELLS", "LiveTraversabilityMap", "MapSnapshot",
+           "Predictor"]
 
 #: Cells added at each side when a growing map's storage has to grow (amortises the copies).
 GROW_MARGIN_CELLS = 16
 
+#: The points a new cloud's refresh may cut (the live node's ``map.refresh_points``): bounds
+#: the update (module docstring).
+DEFAULT_REFRESH_POINTS = 100_000
+
 #: ``predict(features) -> p(untraversable)``; features as the model's representation.
 Predictor = Callable[[np.ndarray], np.ndarray]
+
+
+def _budget(value: int | None, name: str) -> int | None:
+    """A refresh budget: None or an integer >= 1."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise InputError(f"{name}={value!r} must be an integer >= 1 or None (refresh every "
+                         "stale cell)")
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -71,6 +99,9 @@ class LiveTraversabilityMap:
         A fixed grid (the offline map's for the same extent); default: a grid that grows.
     heading_rad : float
     n_headings : int
+    refresh_points : int or None
+        The budget of each new cloud's refresh, in points cut (module docstring); None: every
+        stale cell (every cloud leaves the map exact, at the cost of a longer update).
 
     All methods are thread-safe (one lock).
     """
@@ -78,7 +109,8 @@ class LiveTraversabilityMap:
     def __init__(self, patch_config: PatchConfig, representation: str,
                  predict: Predictor | None, resolution_m: float = 0.5,
                  extent: tuple[float, float, float, float] | None = None,
-                 heading_rad: float = 0.0, n_headings: int = DEFAULT_N_HEADINGS) -> None:
+                 heading_rad: float = 0.0, n_headings: int = DEFAULT_N_HEADINGS,
+                 refresh_points: int | None = DEFAULT_REFRESH_POINTS) -> None:
         if patch_config.height_reference != "support":
             raise InputError("a map needs grid.height_reference: support (map poses have no "
                              "robot height of their own)")
@@ -88,6 +120,8 @@ class LiveTraversabilityMap:
             raise InputError(f"resolution_m={resolution_m} must be > 0")
         if isinstance(n_headings, bool) or int(n_headings) < 1:
             raise InputError(f"n_headings={n_headings!r} must be an integer >= 1")
+        self.refresh_points = _budget(refresh_points, "refresh_points")
+        self._robot: np.ndarray | None = None  # where the robot was at the last cloud (x, y)
         self.cfg = patch_config
         self.representation = representation
         self.res = float(resolution_m)
@@ -113,6 +147,7 @@ class LiveTraversabilityMap:
             self._off = (0, 0)
             self._alloc(0, 0, K, nn)
         self._used: list[int] | None = None  # growing: lattice bounds [i0, i1, j0, j1) seen
+        self._cloud_cells: list[np.ndarray] = []  # per cloud: (lattice i, lattice j, points)
 
     # -------------------------------------------------------------- storage
     def _alloc(self, nx: int, ny: int, K: int, nn: int) -> None:
@@ -124,6 +159,9 @@ class LiveTraversabilityMap:
         self._rev = np.zeros((nx, ny), dtype=np.int64)
         self._npts = np.zeros((nx, ny), dtype=np.int64)
         self._zsum = np.zeros((nx, ny))
+        self._need_visit = np.zeros((nx, ny), dtype=bool)  # visit changed, not cut since
+        self._need_fallback = np.zeros((nx, ny), dtype=bool)  # new points near a fallback
+        self._nwin = np.zeros((nx, ny), dtype=np.int64)  # points of the last history_frames
 
     def _grow(self, i0: int, i1: int, j0: int, j1: int) -> None:
         """Make the storage hold lattice cells ``[i0, i1) x [j0, j1)``."""
@@ -137,12 +175,14 @@ class LiveTraversabilityMap:
             i1, j1 = max(i1, o0 + nx), max(j1, o1 + ny)
         n0, n1 = i0 - m, j0 - m
         old = (self._visit, self._most, self._H, self._vcomplete, self._per, self._rev,
-               self._npts, self._zsum)
+               self._npts, self._zsum, self._need_visit, self._need_fallback,
+               self._nwin)
         self._alloc(i1 - i0 + 2 * m, j1 - j0 + 2 * m, self.headings.size,
                     self.cfg.n_cells ** 2)
         a, b = o0 - n0, o1 - n1
         new = (self._visit, self._most, self._H, self._vcomplete, self._per, self._rev,
-               self._npts, self._zsum)
+               self._npts, self._zsum, self._need_visit, self._need_fallback,
+               self._nwin)
         for src, dst in zip(old, new, strict=True):
             if src.ndim == 2:  # (nx, ny)
                 dst[a:a + nx, b:b + ny] = src
@@ -179,7 +219,7 @@ class LiveTraversabilityMap:
         if local.shape[0] == 0:
             return np.full((self.headings.size, cells.shape[0], self.cfg.n_cells ** 2),
                            np.nan)
-        return extract_patches_at_headings(local, pos, self.headings, self.cfg)[0]
+        return extract_patches_at_headings(local, pos, self.headings, self.cfg, batched=True)[0]
 
     def _features(self, h: np.ndarray) -> np.ndarray:
         return h if self.representation == "height" else gestalt_features(h, self.cfg.cell_size_m)
@@ -195,28 +235,74 @@ class LiveTraversabilityMap:
         return out
 
     # -------------------------------------------------------------- update
-    def add_cloud(self, points: np.ndarray, stamp_ns: int) -> dict:
+    def add_cloud(self, points: np.ndarray, stamp_ns: int,
+                  robot_xy: np.ndarray | None = None) -> dict:
         """Add one cloud, gravity-aligned and placed in ``odom``
-        (:func:`terragp.terrain.placed_clouds` of its log), in time order.
+        (:func:`terragp.terrain.placed_clouds` of its log), in time order; refresh at most
+        ``refresh_points`` points of stale cells.
+
+        Parameters
+        ----------
+        points : ndarray of shape (M, 3)
+        stamp_ns : int
+        robot_xy : array_like of shape (2,), optional
+            Where the robot is (``odom``): the stale cells nearest to it are refreshed first.
+            Default: the mean of the cloud's points.
 
         Returns
         -------
         dict
-            ``visit_cells`` (cells whose visit cloud changed), ``fallback_cells`` (cells cut
-            again from all clouds), ``predicted`` (patches predicted).
+            ``refreshed_cells`` (cells cut again), ``cost_points`` (their cost, module
+            docstring: at most ``refresh_points`` unless one cell alone), ``visit_cells``
+            (of them, cut from their new visit), ``fallback_cells`` (cut from all clouds at
+            the headings their visit leaves incomplete), ``predicted`` (patches predicted),
+            ``stale_cells`` (left for later).
         """
         P = np.asarray(points, dtype=float)
         if P.ndim != 2 or P.shape[1] != 3:
             raise InputError(f"points must be (M, 3), got {P.shape}")
         P = P[np.all(np.isfinite(P), axis=1)]
+        robot = None
+        if robot_xy is not None:
+            robot = np.asarray(robot_xy, dtype=float).ravel()
+            if robot.shape != (2,) or not np.all(np.isfinite(robot)):
+                raise InputError(f"robot_xy must be two finite numbers (x, y), got {robot_xy!r}")
         with self._lock:
             if self._stamps and int(stamp_ns) < self._stamps[-1]:
                 raise InputError("clouds must come in time order (stamps non-decreasing)")
             if P.shape[0] == 0:
-                return {"visit_cells": 0, "fallback_cells": 0, "predicted": 0}
-            return self._add(P, int(stamp_ns))
+                return {"refreshed_cells": 0, "visit_cells": 0, "fallback_cells": 0,
+                        "predicted": 0, "stale_cells": int(self._stale().sum())}
+            self._robot = P[:, :2].mean(axis=0) if robot is None else robot
+            self._add(P, int(stamp_ns))
+            return self._refresh_nearest(self.refresh_points)
 
-    def _add(self, P: np.ndarray, stamp: int) -> dict:
+    def refresh(self, max_points: int | None = None) -> dict:
+        """Refresh stale cells, the nearest to the robot at the last cloud first, within a
+        budget of ``max_points`` points (None: all); what :meth:`add_cloud` returns."""
+        budget = _budget(max_points, "max_points")
+        with self._lock:
+            return self._refresh_nearest(budget)
+
+    def flush(self) -> dict:
+        """Refresh every stale cell: the map is then the offline map of the clouds so far."""
+        return self.refresh(None)
+
+    @property
+    def stale_cells(self) -> int:
+        """Cells whose patches wait for a refresh (module docstring)."""
+        with self._lock:
+            return int(self._stale().sum())
+
+    def _stale(self) -> np.ndarray:
+        """(nx, ny) bool: the cells waiting for a refresh that can have a complete patch."""
+        st = self._need_visit | self._need_fallback
+        if self._centre_inside:  # too few points: never complete, nothing to cut yet
+            st &= self._npts >= self.cfg.min_points_per_cell
+        return st
+
+    def _add(self, P: np.ndarray, stamp: int) -> None:
+        """Take cloud ``P`` and mark the cells it makes stale."""
         k = len(self._clouds)
         self._clouds.append(P)
         self._stamps.append(stamp)
@@ -240,10 +326,16 @@ class LiveTraversabilityMap:
         vx, vy = vis // ny, vis % ny
         self._visit[vx, vy] = k
         self._most[vx, vy] = n[better]
-        first = max(0, k - self.cfg.history_frames + 1)
+        self._need_visit[vx, vy] = True
+        # the points of the last history_frames clouds per cell (a visit cut's cost)
+        self._nwin[cid // ny, cid % ny] += n
+        self._cloud_cells.append(np.stack([cid // ny + self._off[0], cid % ny + self._off[1], n]))
+        if k >= self.cfg.history_frames:
+            li_o, lj_o, n_o = self._cloud_cells[k - self.cfg.history_frames]
+            self._nwin[li_o - self._off[0], lj_o - self._off[1]] -= n_o
         np.add.at(self._npts, (ix[inside], iy[inside]), 1)
         np.add.at(self._zsum, (ix[inside], iy[inside]), P[inside, 2])
-        # the cells the new points can reach: within d cells of one holding a point
+        # 2. the cells the new points can reach: within d cells of one holding a point ...
         r = self.cfg.half_m * np.sqrt(2.0)  # extract_patches' search box: |dx|, |dy| < r
         d = int(np.ceil(r / self.res + 0.5))
         near = np.zeros((nx, ny), dtype=bool)
@@ -256,17 +348,10 @@ class LiveTraversabilityMap:
                 yb = hit[:, 1] + b
                 ok = (xa >= 0) & (xa < nx) & (yb >= 0) & (yb < ny)
                 near[xa[ok], yb[ok]] = True
-        near[vx, vy] = True
         if self._centre_inside:  # a cell with too few points never has a complete patch
             near &= self._npts >= self.cfg.min_points_per_cell
-            near[vx, vy] = True
+        # ... whose visit patch is incomplete at a heading and whose search box holds a point
         sx, sy = np.nonzero(near)
-        old_h = self._H[:, sx, sy].copy()
-        if vis.size:  # cut the new visits' patches from their window
-            h = self._cut(np.stack([vx, vy], axis=1), range(first, k + 1))
-            self._H[:, vx, vy] = h
-            self._vcomplete[:, vx, vy] = np.all(np.isfinite(h), axis=2)
-        # 2. incomplete (cell, heading) pairs whose search box holds a new point: from all
         gap = ~np.all(self._vcomplete[:, sx, sy], axis=0)
         gx, gy = sx[gap], sy[gap]
         if gx.size:
@@ -275,16 +360,73 @@ class LiveTraversabilityMap:
             cen = self._centres(gx, gy)[:, :2]
             dist, _ = cKDTree(P[:, :2]).query(cen, k=1, p=np.inf, distance_upper_bound=r)
             reach = np.isfinite(dist)
-            gx, gy = gx[reach], gy[reach]
+            self._need_fallback[gx[reach], gy[reach]] = True
+
+    def _box_sum(self, counts: np.ndarray, sx: np.ndarray, sy: np.ndarray) -> np.ndarray:
+        """The sum of ``counts`` (nx, ny) over the cells a patch's search box around each of
+        cells ``(sx, sy)`` meets."""
+        e = int(np.floor(self.cfg.half_m * np.sqrt(2.0) / self.res + 0.5))
+        nx, ny = counts.shape
+        S = np.zeros((nx + 1, ny + 1), dtype=np.int64)
+        S[1:, 1:] = np.cumsum(np.cumsum(counts, axis=0), axis=1)  # integral image
+        x0, x1 = np.clip(sx - e, 0, nx), np.clip(sx + e + 1, 0, nx)
+        y0, y1 = np.clip(sy - e, 0, ny), np.clip(sy + e + 1, 0, ny)
+        return S[x1, y1] - S[x0, y1] - S[x1, y0] + S[x0, y0]
+
+    def _refresh_nearest(self, budget: int | None) -> dict:
+        """Refresh the stale cells nearest to ``self._robot`` within ``budget`` points (None:
+        all; the nearest one even alone over it)."""
+        sx, sy = np.nonzero(self._stale())
+        cost = np.zeros(sx.size, dtype=np.int64)
+        if sx.size:
+            visit = self._need_visit[sx, sy]
+            fall = self._need_fallback[sx, sy] | (visit
+                                                  & ~np.all(self._vcomplete[:, sx, sy], axis=0))
+            cost = (np.where(visit, self._box_sum(self._nwin, sx, sy), 0)
+                    + np.where(fall, self._box_sum(self._npts, sx, sy), 0))
+        if budget is not None and int(cost.sum()) > budget:
+            robot = self._robot if self._robot is not None else np.zeros(2)
+            cen = self._centres(sx, sy)[:, :2]
+            order = np.argsort(np.sum((cen - robot) ** 2, axis=1), kind="stable")
+            n_take = max(1, int(np.searchsorted(np.cumsum(cost[order]), budget, side="right")))
+            take = order[:n_take]
+            sx, sy, cost = sx[take], sy[take], cost[take]
+        out = self._refresh(sx, sy)
+        out["cost_points"] = int(cost.sum())
+        out["stale_cells"] = int(self._stale().sum())
+        return out
+
+    def _refresh(self, sx: np.ndarray, sy: np.ndarray) -> dict:
+        """Cut cells ``(sx, sy)`` again (their visit if it changed, all clouds where the visit
+        leaves a heading incomplete) and predict the patches that changed."""
+        if sx.size == 0:
+            return {"refreshed_cells": 0, "visit_cells": 0, "fallback_cells": 0,
+                    "predicted": 0}
+        k = len(self._clouds) - 1
+        old_h = self._H[:, sx, sy].copy()
+        redo = self._need_visit[sx, sy]
+        vx, vy = sx[redo], sy[redo]
+        visit = self._visit[vx, vy]
+        for kv in np.unique(visit):  # cut the new visits' patches from their windows
+            m = visit == kv
+            first = max(0, int(kv) - self.cfg.history_frames + 1)
+            h = self._cut(np.stack([vx[m], vy[m]], axis=1), range(first, int(kv) + 1))
+            self._H[:, vx[m], vy[m]] = h
+            self._vcomplete[:, vx[m], vy[m]] = np.all(np.isfinite(h), axis=2)
+        # the headings a visit leaves incomplete: from all clouds
+        fb = ((self._need_fallback[sx, sy] | redo)
+              & ~np.all(self._vcomplete[:, sx, sy], axis=0))
+        gx, gy = sx[fb], sy[fb]
         if gx.size:
             hg = self._cut(np.stack([gx, gy], axis=1), range(0, k + 1))
             sub = self._H[:, gx, gy]
             miss = ~self._vcomplete[:, gx, gy]
             sub[miss] = hg[miss]
             self._H[:, gx, gy] = sub
-        # 3. predict the patches that changed
-        cx, cy = sx, sy
-        new_h = self._H[:, cx, cy]
+        self._need_visit[sx, sy] = False
+        self._need_fallback[sx, sy] = False
+        # predict the patches that changed
+        new_h = self._H[:, sx, sy]
         same = np.all((new_h == old_h) | (np.isnan(new_h) & np.isnan(old_h)), axis=2)
         kk, jj = np.nonzero(~same)  # (heading, changed cell)
         p = np.full(kk.size, np.nan)
@@ -292,10 +434,10 @@ class LiveTraversabilityMap:
         ok = np.all(np.isfinite(h), axis=1)
         if self._predict is not None and ok.any():
             p[ok] = np.asarray(self._predict(self._features(h[ok])), dtype=float)
-        self._per[kk, cx[jj], cy[jj]] = p
-        self._rev[cx[jj], cy[jj]] += 1
-        return {"visit_cells": int(vis.size), "fallback_cells": int(gx.size),
-                "predicted": int(ok.sum())}
+        self._per[kk, sx[jj], sy[jj]] = p
+        self._rev[sx[jj], sy[jj]] += 1
+        return {"refreshed_cells": int(sx.size), "visit_cells": int(vx.size),
+                "fallback_cells": int(gx.size), "predicted": int(ok.sum())}
 
     # -------------------------------------------------------------- model swaps
     def snapshot(self) -> MapSnapshot:

@@ -102,8 +102,8 @@ def half_turn(heights: np.ndarray) -> np.ndarray:
 
 
 def extract_patches_at_headings(points: np.ndarray, position: np.ndarray,
-                                headings_rad: np.ndarray, config: PatchConfig | None = None
-                                ) -> tuple[np.ndarray, np.ndarray]:
+                                headings_rad: np.ndarray, config: PatchConfig | None = None,
+                                batched: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """:func:`extract_patches` of every pose at each of ``K`` headings, the points near a pose
     found once for all its headings (the map's every-heading patches).
 
@@ -114,6 +114,11 @@ def extract_patches_at_headings(points: np.ndarray, position: np.ndarray,
     headings_rad : ndarray of shape (K,)
         The same headings for every pose.
     config : PatchConfig, optional
+    batched : bool
+        Cut all poses and headings in one vectorised pass (:func:`_extract_batched`; about
+        1.7x faster for many poses): the same points in the same cells and the same medians,
+        up to heights within a cell closer than about ``1e-15`` of the patch's height span
+        (tested within ``1e-12``).
 
     Returns
     -------
@@ -125,8 +130,8 @@ def extract_patches_at_headings(points: np.ndarray, position: np.ndarray,
     if pos.shape[1] != 3 or hd.ndim != 1 or hd.size == 0:
         raise InputError(f"position must be (P, 3) and headings_rad (K,), got {pos.shape} and "
                          f"{hd.shape}")
-    h, c = _extract(points, pos, np.broadcast_to(hd, (pos.shape[0], hd.size)),
-                    config or PatchConfig())
+    cut = _extract_batched if batched else _extract
+    h, c = cut(points, pos, np.broadcast_to(hd, (pos.shape[0], hd.size)), config or PatchConfig())
     return np.moveaxis(h, 1, 0), np.moveaxis(c, 1, 0)
 
 
@@ -177,14 +182,132 @@ def _extract(points: np.ndarray, pos: np.ndarray, yw: np.ndarray,
             hi = start[ok] + cnt[ok] // 2
             heights[k, t, ok] = 0.5 * (zs[lo] + zs[hi]) - ref  # cell median, seed 000 Sec. III-A
             counts[k, t] = cnt
-    if cfg.height_reference == "support":
-        ring = np.ones((n, n), dtype=bool)
-        ring[1:-1, 1:-1] = False
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rings stay NaN
-            support = np.nanmedian(heights[:, :, ring.ravel()], axis=2)
-        heights = heights - support[:, :, None]
-    return heights, counts
+    return _relative_to_support(heights, cfg), counts
+
+
+def _relative_to_support(heights: np.ndarray, cfg: PatchConfig) -> np.ndarray:
+    """``heights`` (P, K, n*n) minus each patch's border median (``height_reference="support"``;
+    unchanged for ``"pose"``)."""
+    if cfg.height_reference != "support":
+        return heights
+    n = cfg.n_cells
+    ring = np.ones((n, n), dtype=bool)
+    ring[1:-1, 1:-1] = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rings stay NaN
+        support = np.nanmedian(heights[:, :, ring.ravel()], axis=2)
+    return heights - support[:, :, None]
+
+
+#: Poses cut together by :func:`_extract_batched` (its arrays stay in the cache: faster).
+_BATCH_POSES = 16
+
+
+def _extract_batched(points: np.ndarray, pos: np.ndarray, yw: np.ndarray,
+                     cfg: PatchConfig) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_extract` without its loop over poses and headings: the same patches (P, K, n*n).
+
+    The same arithmetic on every (pose, point) pair, so the same points fall in the same cells;
+    the medians come from one sort per block of poses of integer keys
+    ``(pose, heading, cell, rank of the point's height)`` instead of one sort per patch. The
+    values are :func:`_extract`'s, except where two heights within a cell differ by less than
+    the resolution of :func:`_extract`'s sort key (about ``1e-15`` of the patch's height
+    span): there this median is the exact one (tested: within ``1e-12``).
+    """
+    P = _check_points(points)
+    if P.shape[0] == 0:
+        raise InputError("the cloud holds no finite points (empty or all NaN); check the point "
+                         "cloud topic and its fields")
+    n, cell, half = cfg.n_cells, cfg.cell_size_m, cfg.half_m
+    nn, n_pose, n_head = n * n, pos.shape[0], yw.shape[1]
+    heights = np.full((n_pose, n_head, nn), np.nan)
+    counts = np.zeros((n_pose, n_head, nn), dtype=np.int64)
+    r = half * np.sqrt(2.0)
+    # buckets of side r: a pose's search box (x +- r, y +- r, widened by a rounding margin)
+    # meets at most 4 x 4 of them; the pairs found there are then kept by _extract's own test
+    x0, y0 = float(P[:, 0].min()), float(P[:, 1].min())
+    bx = np.floor((P[:, 0] - x0) / r).astype(np.int64)
+    by = np.floor((P[:, 1] - y0) / r).astype(np.int64)
+    nbx, nby = int(bx.max()) + 1, int(by.max()) + 1
+    x, y = pos[:, 0], pos[:, 1]
+    w = r + 1e-9 * np.maximum(1.0, np.maximum(np.abs(x), np.abs(y)))
+    lox = np.floor((x - w - x0) / r).astype(np.int64)
+    hix = np.floor((x + w - x0) / r).astype(np.int64)
+    loy = np.floor((y - w - y0) / r).astype(np.int64)
+    hiy = np.floor((y + w - y0) / r).astype(np.int64)
+    a = np.arange(4)
+    cx = lox[:, None, None] + a[None, :, None]  # (P, 4, 1)
+    cy = loy[:, None, None] + a[None, None, :]  # (P, 1, 4)
+    use = ((cx <= hix[:, None, None]) & (cy <= hiy[:, None, None]) & (cx >= 0) & (cx < nbx)
+           & (cy >= 0) & (cy < nby))
+    nb = a.size ** 2
+    b = np.where(use, cx * nby + cy, -1).reshape(n_pose, nb)
+    # only the points of buckets some pose searches, in height order: a point's index is then
+    # the rank of its height
+    bid = bx * nby + by
+    wanted = np.unique(b[b >= 0])
+    if wanted.size == 0:
+        return _relative_to_support(heights, cfg), counts
+    sel = np.isin(bid, wanted)
+    P, bid = P[sel], bid[sel]
+    oz = np.argsort(P[:, 2], kind="stable")
+    P, bid = P[oz], bid[oz]
+    px, py, pz = P[:, 0], P[:, 1], P[:, 2]
+    by_bucket = np.argsort(bid, kind="stable")
+    sb = bid[by_bucket]
+    s0 = np.where(b >= 0, np.searchsorted(sb, b, side="left"), 0)
+    ln = np.where(b >= 0, np.searchsorted(sb, b, side="right"), 0) - s0
+    # cos and sin of each heading by the scalar calls of _extract (identical roundings)
+    uh, inv = np.unique(yw, return_inverse=True)
+    cos = np.array([np.cos(v) for v in uh])[inv].reshape(yw.shape)
+    sin = np.array([np.sin(v) for v in uh])[inv].reshape(yw.shape)
+    same = bool(np.all(yw == yw[:1]))
+    ref = pos[:, 2] - cfg.ground_offset_m
+    shift = max(1, int(P.shape[0] - 1).bit_length())
+    for p0 in range(0, n_pose, _BATCH_POSES):
+        p1 = min(p0 + _BATCH_POSES, n_pose)
+        lens = ln[p0:p1].ravel()
+        tot = int(lens.sum())
+        if tot == 0:
+            continue
+        # the (pose, point) pairs of the block, pose by pose
+        pose = np.repeat(np.repeat(np.arange(p0, p1), nb), lens)
+        ends = np.cumsum(lens)
+        pt = by_bucket[np.arange(tot) - np.repeat(ends - lens - s0[p0:p1].ravel(), lens)]
+        qx, qy = px[pt], py[pt]
+        xp, yp = x[pose], y[pose]
+        keep = (qx >= xp - r) & (qx < xp + r) & (np.abs(qy - yp) < r)  # _extract's box
+        pose, pt = pose[keep], pt[keep]
+        dx, dy = qx[keep] - xp[keep], qy[keep] - yp[keep]
+        # beyond the circle through the patch's corners no heading takes the point
+        # (|u|, |v| < half gives u^2 + v^2 = dx^2 + dy^2 < r^2; the margin covers rounding)
+        ring = dx * dx + dy * dy < (r * r) * (1.0 + 1e-9)
+        pose, pt, dx, dy = pose[ring], pt[ring], dx[ring], dy[ring]
+        if same:  # one set of headings for all poses (a map): (K,) broadcast
+            c, s = cos[0], sin[0]
+        else:
+            c, s = cos[pose], sin[pose]  # (pairs, K)
+        u = dx[:, None] * c + dy[:, None] * s  # forward, (pairs, K)
+        v = dx[:, None] * -s + dy[:, None] * c  # left
+        inn = (np.abs(u) < half) & (np.abs(v) < half)
+        li, t = np.nonzero(inn)  # pair by pair, heading by heading
+        i = np.minimum(((u[inn] + half) / cell).astype(np.intp), n - 1)
+        j = np.minimum(((v[inn] + half) / cell).astype(np.intp), n - 1)
+        g = ((pose[li] - p0) * n_head + t) * nn + i * n + j
+        key = np.sort((g << shift) | pt[li])  # by (pose, heading, cell), then height
+        g = key >> shift
+        zs = pz[key & ((1 << shift) - 1)]
+        cnt = np.bincount(g, minlength=(p1 - p0) * n_head * nn)
+        start = np.cumsum(cnt) - cnt
+        ok = cnt >= cfg.min_points_per_cell
+        lo = start[ok] + (cnt[ok] - 1) // 2
+        hi = start[ok] + cnt[ok] // 2
+        med = np.full(cnt.size, np.nan)
+        med[ok] = 0.5 * (zs[lo] + zs[hi])  # cell median, seed 000 Sec. III-A
+        blk = med.reshape(p1 - p0, n_head, nn) - ref[p0:p1, None, None]
+        heights[p0:p1] = blk
+        counts[p0:p1] = cnt.reshape(p1 - p0, n_head, nn)
+    return _relative_to_support(heights, cfg), counts
 
 
 @dataclass
