@@ -141,7 +141,7 @@ class NodeSettings:
     resolution_m: float = 0.5
     extent: tuple[float, float, float, float] | None = None
     n_headings: int = 8
-    refresh_points: int = 100_000  # live_map.DEFAULT_REFRESH_POINTS (not imported: heavy)
+    refresh_points: int = 60_000  # live_map.DEFAULT_REFRESH_POINTS (not imported: heavy)
     help_entropy_threshold: float = 0.8
     help_ahead_m: float = 3.0
     help_period_s: float = 1.0

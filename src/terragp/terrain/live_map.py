@@ -59,7 +59,7 @@ GROW_MARGIN_CELLS = 16
 
 #: The points a new cloud's refresh may cut (the live node's ``map.refresh_points``): bounds
 #: the update (module docstring).
-DEFAULT_REFRESH_POINTS = 100_000
+DEFAULT_REFRESH_POINTS = 60_000
 
 #: ``predict(features) -> p(untraversable)``; features as the model's representation.
 Predictor = Callable[[np.ndarray], np.ndarray]
