@@ -93,6 +93,8 @@ MAP_TOPIC = "/terragp/traversability"
 MAP_CLOUD_TOPIC = "/terragp/traversability_cloud"
 HELP_TOPIC = "/terragp/help_request"
 STATUS_TOPIC = "/terragp/status"
+#: While catching up on stale cells between clouds, the map is published at most this often (s).
+REFRESH_PUBLISH_S = 0.25
 #: Half the window of :func:`terragp.terrain.gravity.imu_roll_pitch` (0.4 s), in ns.
 _IMU_HALF_WINDOW_NS = 200_000_000
 #: Config keys the node declares as ROS parameters (strings; "" or "null" = absent).
@@ -543,6 +545,7 @@ class _TraversabilityNode:
         self.update_ms: list[float] = []
         self.latency_ms: list[float] = []
         self._last_help = -np.inf
+        self._last_refresh_pub = -np.inf
         self._model_changed = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="terragp-map", daemon=True)
@@ -583,7 +586,7 @@ class _TraversabilityNode:
                 if not self.map_ready():
                     if self._model_changed.is_set():
                         self._model_changed.clear()
-                        self.publish_map(time.monotonic())
+                        self.publish_map(None)
                     if not self.refresh_stale():
                         self._stop.wait(0.02)
             except Exception as err:
@@ -600,15 +603,17 @@ class _TraversabilityNode:
         if not ready:
             return False
         pose = self.data.latest_pose()
+        stale = 0
         for stamp, pts, _ in ready:
             t0 = time.perf_counter()
             with limit_blas_threads(1):
-                r = self.lmap.add_cloud(pts, stamp, None if pose is None else pose[0][:2])
+                stale = self.lmap.add_cloud(pts, stamp,
+                                            None if pose is None else pose[0][:2])["stale_cells"]
             self.update_ms.append(1e3 * (time.perf_counter() - t0))
             self.stats["last_update_ns"] = int(stamp)
             self.stats["n_clouds"] += 1
-            self.stats["stale_cells"] = r["stale_cells"]
         self.publish_map(ready[-1][2])
+        self.stats["stale_cells"] = stale  # once the map with them is out
         return True
 
     def refresh_stale(self, everything: bool = False) -> bool:
@@ -620,12 +625,17 @@ class _TraversabilityNode:
         with limit_blas_threads(1):
             r = (self.lmap.flush() if everything
                  else self.lmap.refresh(self.s.refresh_points or None))
-        self.stats["stale_cells"] = r["stale_cells"]
-        if r["refreshed_cells"]:
-            self.publish_map(time.monotonic())
+        now = time.monotonic()  # publish the refreshed map at most every REFRESH_PUBLISH_S
+        if r["refreshed_cells"] and (r["stale_cells"] == 0
+                                     or now - self._last_refresh_pub >= REFRESH_PUBLISH_S):
+            self._last_refresh_pub = now
+            self.publish_map(None)
+        self.stats["stale_cells"] = r["stale_cells"]  # 0: the map without stale cells is out
         return True
 
-    def publish_map(self, t_recv: float) -> None:
+    def publish_map(self, t_recv: float | None) -> None:
+        """Publish the map and cloud; ``t_recv``: when the cloud that changed it was received
+        (a ``map_latency_ms`` sample), None for a refresh or a model swap."""
         from terragp.ros2._convert import occupancy_grid, traversability_cloud
 
         tmap = self.lmap.current()
@@ -640,8 +650,10 @@ class _TraversabilityNode:
         self.pub_cloud.publish(traversability_cloud(
             tmap.x_m[ix], tmap.y_m[iy], np.nan_to_num(z), tmap.probability[ix, iy],
             tmap.entropy[ix, iy], stamp, self.frame_id))
-        self.latency_ms.append(1e3 * (time.monotonic() - t_recv))
-        self.stats.update(map_latency_ms=self.latency_ms[-1], last_update_wall=time.time(),
+        if t_recv is not None:
+            self.latency_ms.append(1e3 * (time.monotonic() - t_recv))
+        self.stats.update(map_latency_ms=self.latency_ms[-1] if self.latency_ms else None,
+                          last_update_wall=time.time(),
                           coverage=tmap.coverage,
                           update_ms=self.update_ms[-1] if self.update_ms else None)
         self._maybe_ask(tmap, stamp)
@@ -691,7 +703,7 @@ class _TraversabilityNode:
                 "learning": self.learner is not None, "pending_clouds": pending,
                 "dropped_clouds": len(self.data.dropped), "received": dict(self.data.counts),
                 "last_dropped": self.data.dropped[-1] if self.data.dropped else None,
-                **self.stats, "stale_cells": self.lmap.stale_cells}
+                **self.stats}
 
     def publish_status(self) -> None:
         from terragp.ros2._convert import string_msg
