@@ -16,6 +16,7 @@ IROS). :mod:`terragp.motion.pipeline` uses it for the GP's predictive variance.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import cast
@@ -55,6 +56,19 @@ class GaussianState:
             raise InputError("GaussianState mean and cov must be finite (got NaN or inf)")
         object.__setattr__(self, "mean", m)
         object.__setattr__(self, "cov", P)
+
+    @classmethod
+    def trusted(cls, mean: np.ndarray, cov: np.ndarray) -> GaussianState:
+        """A state of a filter's own float64 arrays ``mean`` (n,) and ``cov`` (n, n), without
+        copying them or checking their shapes; their finiteness is checked by one sum each
+        (the full checks, and their error, when a sum is not finite). For hot loops such as the
+        streaming pipeline's command step."""
+        if not math.isfinite(float(mean.sum()) + float(cov.sum())):
+            return cls(mean, cov)
+        state = object.__new__(cls)
+        object.__setattr__(state, "mean", mean)
+        object.__setattr__(state, "cov", cov)
+        return state
 
 
 @dataclass(frozen=True)

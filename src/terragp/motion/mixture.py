@@ -16,7 +16,7 @@ matching; e.g. Bishop (2006), *Pattern Recognition and Machine Learning*, eqs. 2
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -67,9 +67,17 @@ class _AnyRange:
 
     def __init__(self, checks: Sequence[Any]) -> None:
         self.checks = list(checks)
+        # :meth:`check` without a warning for one step's commands (4,) alone, when every
+        # component's check has that form (terragp.motion.velocity._RangeCheck); else None
+        self.commands_outside: Callable[[np.ndarray], bool] | None = (
+            self._commands_outside if all(hasattr(c, "commands_outside") for c in self.checks)
+            else None)
 
     def check(self, X: np.ndarray, name: str, warn: bool = True) -> bool:
         return any(bool(c.check(X, name, warn=warn)) for c in self.checks)
+
+    def _commands_outside(self, cmd: np.ndarray) -> bool:
+        return any(bool(c.commands_outside(cmd)) for c in self.checks)
 
 
 class MixtureVelocityModel:

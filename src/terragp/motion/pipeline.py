@@ -49,6 +49,7 @@ from terragp.logs import DriveLog
 from terragp.motion.dataset import VelocityDataset
 from terragp.motion.features import DEFAULT_TAU_MPS, WINDOW, fft_features
 from terragp.motion.mixture import MIXTURE_LABEL, MixtureVelocityModel
+from terragp.motion.rollout import _compiled, ukf_step_single
 from terragp.motion.velocity import OutOfRangeWarning
 
 __all__ = [
@@ -143,6 +144,17 @@ def _means_and_var(model: VelocityModel, inp: np.ndarray) -> tuple[np.ndarray, n
     return mean, var[0]
 
 
+def _out_of_range(model: VelocityModel, x: np.ndarray, cmd: np.ndarray) -> bool:
+    """Whether one step's commands lie outside the model's training range (no warning)."""
+    range_check = getattr(model, "range_", None)
+    if range_check is None:
+        return False
+    commands_outside = getattr(range_check, "commands_outside", None)
+    if commands_outside is not None:  # the same bounds for one step's commands alone
+        return bool(commands_outside(cmd))
+    return bool(range_check.check(_inputs(x[None, :], cmd), model.name, warn=False))
+
+
 def velocity_step(state: ukf.GaussianState, model: VelocityModel, cmd: np.ndarray, dt: float,
                   use_ukf: bool = True, noise: str = "augmented"
                   ) -> tuple[ukf.GaussianState, np.ndarray, np.ndarray, bool]:
@@ -180,23 +192,17 @@ def velocity_step(state: ukf.GaussianState, model: VelocityModel, cmd: np.ndarra
     x = state.mean
     cmd = np.asarray(cmd, dtype=float)
     dt = float(dt)
-    oor = False
-    range_check = getattr(model, "range_", None)
-    if range_check is not None:
-        oor = bool(range_check.check(_inputs(x[None, :], cmd), model.name, warn=False))
+    oor = _out_of_range(model, x, cmd)
     if not use_ukf:
         vw, var = _means_and_var(model, _inputs(x[None, :], cmd))
         m = _propagate(x[None, :], vw, dt)[0]
         m[2] = ukf.wrap_angle(m[2])
         return ukf.GaussianState(m, np.zeros_like(state.cov)), vw[0], var, oor
     if noise == "augmented":
-        from terragp.motion.rollout import _compiled, ukf_step
-
         c = _compiled(model)
-        if c.model is None:  # compiled: the same step as arrays (motion.rollout, B = 1)
-            mu, P, vw_c, var_c = ukf_step(x[None, :], state.cov[None], cmd[None, :],
-                                          dt, c)
-            return ukf.GaussianState(mu[0], P[0]), vw_c[0], var_c[0], oor
+        if c.model is None:  # compiled: the batched step's arithmetic for one belief
+            mu, P, vw_c, var_c = ukf_step_single(x, state.cov, cmd, dt, c)
+            return ukf.GaussianState.trusted(mu, P), vw_c, var_c, oor
     gp: dict[str, np.ndarray] = {}
     if noise == "augmented":
         def transition_aug(X: np.ndarray, W: np.ndarray) -> np.ndarray:
@@ -395,32 +401,40 @@ class DynamicPredictor:
         if t.size == 0:
             return
         prev = self._last_imu_ns
-        d = np.diff(np.concatenate([[prev], t])) if prev is not None else np.diff(t)
+        d = np.diff(t, prepend=prev) if prev is not None else np.diff(t)
         if np.any(d <= 0):
             raise InputError("IMU timestamps went backwards or repeated; feed samples in time "
                              "order")
         # split at gaps and NaNs: a window never spans either
-        breaks = np.zeros(t.size, dtype=bool)
+        n = t.size
+        breaks = np.zeros(n, dtype=bool)
         if prev is not None:
-            breaks |= np.concatenate([[t[0] - prev], np.diff(t)]) > 1.5 * self.period_ns
+            np.greater(d, 1.5 * self.period_ns, out=breaks)
         else:
-            breaks[1:] |= np.diff(t) > 1.5 * self.period_ns
+            np.greater(d, 1.5 * self.period_ns, out=breaks[1:])
         nan = ~np.isfinite(a)
-        self.n_gaps += int(np.sum(breaks))
-        self.n_nan += int(np.sum(nan))
+        stops = np.flatnonzero(breaks | nan).tolist()  # the samples that end a run
+        if stops:
+            self.n_gaps += int(np.sum(breaks))
+            self.n_nan += int(np.sum(nan))
+        stops.append(n)
+        s = 0  # stops[s]: the first stop at or after i
         i = 0
-        while i < t.size:
-            if breaks[i]:
-                self._n = self._new = 0
-            if nan[i]:
-                self._n = self._new = 0
-                i += 1
-                continue
+        while i < n:
+            while stops[s] < i:
+                s += 1
+            if stops[s] == i:
+                if breaks[i]:
+                    self._n = self._new = 0
+                if nan[i]:
+                    self._n = self._new = 0
+                    i += 1
+                    continue
+                nxt = stops[s + 1]
+            else:
+                nxt = stops[s]
             # copy a run of good samples up to the next break/NaN or window completion
-            j = i + 1
-            limit = min(t.size, i + (self.window - self._new))
-            while j < limit and not breaks[j] and not nan[j]:
-                j += 1
+            j = min(nxt, i + (self.window - self._new))
             seg = a[i:j]
             k = seg.size
             if k >= self.window:

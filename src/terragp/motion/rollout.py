@@ -22,6 +22,7 @@ evaluated through their ``predict``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -29,10 +30,12 @@ from typing import Any
 import numpy as np
 
 from terragp._geometry import wrap_angle
+from terragp._linalg import small_cholesky
 from terragp.errors import InputError
 from terragp.filters import ukf
 
-__all__ = ["CompiledVelocity", "RolloutResult", "compile_velocity", "rollout", "ukf_step"]
+__all__ = ["CompiledVelocity", "RolloutResult", "compile_velocity", "rollout", "ukf_step",
+           "ukf_step_single"]
 
 _N_STATE = 5
 _N_AUG = 7  # the state and the GP's standard-normal noise (w_v, w_omega)
@@ -52,46 +55,60 @@ class _SETerm:
     w: np.ndarray  # (m,) mean weights (times the output scale)
     const: float  # added to the mean
     var_scale: float  # output scale squared
-    Li: np.ndarray | None  # sparse: var = amp - |k Li^T|^2 + |k LBi^T|^2
-    LBi: np.ndarray | None
+    Mt: np.ndarray | None  # sparse: var = amp - |k Mt|^2 (_sparse_var_operator)
     L: np.ndarray | None  # exact: var = amp - |L^-1 k|^2
 
-    def kernel(self, U: np.ndarray) -> np.ndarray:
-        # amp exp(x . z - |x|^2 / 2 - |z|^2 / 2) as exp([x, -|x|^2 / 2, 1] . [z, 1, z2]) with
-        # z2 = log amp - |z|^2 / 2: one matrix product and one exp per entry
-        Xa = np.empty((U.shape[0], U.shape[1] + 2))
-        X = Xa[:, :-2]
-        np.subtract(U, self.shift, out=X)
-        X *= self.inv
-        Xa[:, -2] = -0.5 * np.einsum("ij,ij->i", X, X)
-        Xa[:, -1] = 1.0
-        D = Xa @ self.Za
-        np.exp(D, out=D)
-        return D
+    def exponent_weights(self, shift: np.ndarray) -> np.ndarray:
+        """``W`` (13, m) with ``log k(u, z_i) = [y, y^2, 1] . W[:, i]`` for ``y = u - shift``.
 
-    @property
-    def Za(self) -> np.ndarray:
-        za = getattr(self, "_za", None)
-        if za is None:
-            za = np.ascontiguousarray(np.vstack([self.Zt.T, np.ones(self.Zt.shape[0]),
-                                                 self.z2]))
-            self._za = za
-        return za
-
-    def mean(self, K: np.ndarray) -> np.ndarray:
-        return K @ self.w + self.const
+        ``log k = log amp - |inv (y - d) - z|^2 / 2`` (``d = self.shift - shift``) expanded in
+        ``y``: the rows are ``inv (inv d + z)``, ``-inv^2 / 2`` and ``z2 - (|inv d + z|^2 -
+        |z|^2) / 2`` (with ``d = 0``: ``inv z``, ``-inv^2 / 2``, ``z2``).
+        """
+        c = (self.inv * (self.shift - shift))[None, :] + self.Zt  # (m, 6): inv d + z
+        W = np.empty((13, self.Zt.shape[0]))
+        W[:6] = (self.inv[None, :] * c).T
+        W[6:12] = -0.5 * (self.inv ** 2)[:, None]
+        W[12] = self.z2 - 0.5 * (np.einsum("ij,ij->i", c, c)
+                                 - np.einsum("ij,ij->i", self.Zt, self.Zt))
+        return W
 
     def var(self, K: np.ndarray) -> np.ndarray:
-        if self.Li is not None and self.LBi is not None:
-            A = K @ self.Li.T
-            Bv = K @ self.LBi.T
-            v = self.amp - np.einsum("ij,ij->i", A, A) + np.einsum("ij,ij->i", Bv, Bv)
+        """Latent variance (in velocity units) at the kernel rows ``K`` (n, m)."""
+        if self.Mt is not None:
+            A = K @ self.Mt
+            v = self.amp - np.einsum("ij,ij->i", A, A)
         else:
             from scipy.linalg import solve_triangular
 
             A = solve_triangular(self.L, K.T, lower=True, check_finite=False)
             v = self.amp - np.einsum("ij,ij->j", A, A)
         return np.maximum(v, 0.0) * self.var_scale
+
+    def var_one(self, k: np.ndarray) -> float:
+        """:meth:`var` of one kernel row ``k`` (m,)."""
+        if self.Mt is None:
+            return float(self.var(k[None, :])[0])
+        a = k @ self.Mt
+        return max(self.amp - float(a @ a), 0.0) * self.var_scale
+
+
+def _sparse_var_operator(post: Any) -> np.ndarray:
+    """``Mt`` (m, m) with ``|k Mt|^2 = |Li k|^2 - |LBi k|^2`` for a VFE posterior.
+
+    ``LBi = LB^-1 Li`` (:class:`terragp.gp.sparse_regression.SparsePosterior`), so with ``a =
+    Li k`` the difference is ``a^T C a``, ``C = I - LB^-T LB^-1 = I - B^-1`` (positive
+    semidefinite, eigenvalues in ``[0, 1)``); ``C = Q diag(lam) Q^T`` gives ``Mt = Li^T Q
+    diag(sqrt(lam))``. One product with one m x m matrix instead of two: the sparse
+    variance reads half the memory, and the subtraction of two squared norms becomes one.
+    """
+    from terragp._linalg import solve_lower
+
+    m = post.Li.shape[0]
+    LBinv = solve_lower(post.LB, np.eye(m))
+    C = np.eye(m) - LBinv.T @ LBinv
+    lam, Q = np.linalg.eigh(0.5 * (C + C.T))
+    return np.ascontiguousarray(post.Li.T @ (Q * np.sqrt(np.maximum(lam, 0.0))[None, :]))
 
 
 @dataclass
@@ -117,12 +134,85 @@ class _KinematicTerm:
     track_width_m: float
 
 
+class _Fused:
+    """The terms of ``G`` velocity models (one, or a mixture's components) evaluated together.
+
+    Every ``c * SE`` term of every model shares one feature map ``[y, y^2, 1]`` of the inputs
+    (``y = u - shift``, the ARD exponent expanded: :meth:`_SETerm.exponent_weights`), so all
+    kernel values are one (P, 13) x (13, M) product and one ``exp``, and all means one product
+    with the mean weights ``Wm`` (M, 2 G) -- column ``2 g + k`` is output ``k`` of model ``g``
+    (zero rows for the other models' and outputs' terms). Variances stay per term (each is
+    clipped at 0 on its own, as the GP core does).
+    """
+
+    def __init__(self, groups: list[tuple[list[Any], np.ndarray]]) -> None:
+        G = len(groups)
+        se = [(g, t) for g, (terms, _) in enumerate(groups) for t in terms
+              if isinstance(t, _SETerm)]
+        self.n_groups = G
+        self.shift = se[0][1].shift.copy() if se else np.zeros(6)
+        M = sum(t.Zt.shape[0] for _, t in se)
+        self.W = np.empty((13, M))
+        self.Wm = np.zeros((M, 2 * G))
+        self.const = np.zeros(2 * G)
+        self.se: list[tuple[int, int, int, _SETerm]] = []
+        c0 = 0
+        for g, t in se:
+            c1 = c0 + t.Zt.shape[0]
+            col = 2 * g + t.k
+            self.W[:, c0:c1] = t.exponent_weights(self.shift)
+            self.Wm[c0:c1, col] = t.w
+            self.const[col] += t.const
+            self.se.append((c0, c1, col, t))
+            c0 = c1
+        self.other = [(g, t) for g, (terms, _) in enumerate(groups) for t in terms
+                      if not isinstance(t, _SETerm)]
+        self.noise = np.concatenate([np.asarray(nv, dtype=float) for _, nv in groups])
+
+    def predict(self, U: np.ndarray, n_var: int) -> tuple[np.ndarray, np.ndarray]:
+        """Means (P, 2 G) at every row of ``U`` (P, 6) and predictive variances (n_var, 2 G)
+        at its first ``n_var`` rows."""
+        P = U.shape[0]
+        var = np.zeros((n_var, 2 * self.n_groups))
+        if self.se:
+            phi = np.empty((P, 13))
+            np.subtract(U, self.shift, out=phi[:, :6])
+            np.multiply(phi[:, :6], phi[:, :6], out=phi[:, 6:12])
+            phi[:, 12] = 1.0
+            D = phi @ self.W
+            np.exp(D, out=D)
+            mean = D @ self.Wm
+            mean += self.const
+            if n_var == 1:  # the streaming step: one row, its scalars as Python floats
+                k0 = D[0]
+                for c0, c1, col, t in self.se:
+                    var[0, col] += t.var_one(k0[c0:c1])
+            else:
+                K0 = D[:n_var]
+                for c0, c1, col, t in self.se:
+                    var[:, col] += t.var(K0[:, c0:c1])
+        else:
+            mean = np.zeros((P, 2 * self.n_groups))
+        for g, t in self.other:
+            if isinstance(t, _LinearTerm):
+                F = t.features(U)
+                mean[:, 2 * g + t.k] += F @ t.a
+                F0 = F[:n_var]
+                var[:, 2 * g + t.k] += np.maximum(np.einsum("ij,ij->i", F0 @ t.G, F0), 0.0)
+            else:  # the kinematic prior: the commands as achieved
+                mean[:, 2 * g] += 0.5 * (U[:, 1] + U[:, 3])
+                mean[:, 2 * g + 1] += (U[:, 3] - U[:, 1]) / t.track_width_m
+        var += self.noise
+        return mean, var
+
+
 class CompiledVelocity:
     """A velocity model as flat arrays: means (P, 2) at many inputs, variances at a few.
 
     Built by :func:`compile_velocity`; ``predict(U, n_var)`` returns what
     ``GPVelocityModel.predict_first_var`` does for ``n_var = 1`` (means at every row of ``U``
     (P, 6), predictive variance -- latent plus noise -- at the first ``n_var`` rows).
+    A mixture of compiled models is evaluated as one :class:`_Fused` of its components.
     """
 
     def __init__(self, terms: list[Any], noise_var: np.ndarray, model: Any = None,
@@ -131,37 +221,39 @@ class CompiledVelocity:
         self.noise_var = np.asarray(noise_var, dtype=float)
         self.model = model  # a fallback model evaluated through its predict
         self.mixture = mixture
+        self._fused: _Fused | None = None
+        self._weights = np.ones(1)
+        if mixture is None and model is None:
+            self._fused = _Fused([(terms, self.noise_var)])
+        elif mixture is not None and all(c.model is None and c.mixture is None
+                                         for _, c in mixture):
+            self._fused = _Fused([(c.terms, c.noise_var) for _, c in mixture])
+            self._weights = np.array([wk for wk, _ in mixture])
 
     def predict(self, U: np.ndarray, n_var: int) -> tuple[np.ndarray, np.ndarray]:
-        if self.mixture is not None:  # belief-weighted mixture, moment matched
-            from terragp.motion.mixture import moment_match
+        from terragp.motion.mixture import moment_match
 
-            parts = [c.predict(U, n_var) for _, c in self.mixture]
+        if self._fused is not None:
+            mean, var = self._fused.predict(U, n_var)
+            if self.mixture is None:
+                return mean, var
+            # belief-weighted mixture of the components (columns 2 g, 2 g + 1), moment matched
+            G = self._fused.n_groups
+            w = self._weights
+            parts = mean.reshape(-1, G, 2)
+            _, v = moment_match(w, np.swapaxes(parts[:n_var], 0, 1),
+                                np.swapaxes(var.reshape(n_var, G, 2), 0, 1))
+            return np.tensordot(parts, w, axes=([1], [0])), v
+        if self.mixture is not None:  # of components that are not all compiled to arrays
+            parts_ = [c.predict(U, n_var) for _, c in self.mixture]
             w = np.array([wk for wk, _ in self.mixture])
-            mean = np.tensordot(w, np.stack([p[0] for p in parts]), axes=1)
-            _, var = moment_match(w, np.stack([p[0][:n_var] for p in parts]),
-                                  np.stack([p[1] for p in parts]))
-            return mean, var
-        if self.model is not None:
-            mean = np.asarray(self.model.predict(U, check_range=False), dtype=float)
-            _, var = self.model.predict(U[:n_var], return_var=True, check_range=False)
-            return mean, np.asarray(var, dtype=float)
-        mean = np.zeros((U.shape[0], 2))
-        var = np.zeros((n_var, 2))
-        for t in self.terms:
-            if isinstance(t, _SETerm):
-                K = t.kernel(U)
-                mean[:, t.k] += t.mean(K)
-                var[:, t.k] += t.var(K[:n_var])
-            elif isinstance(t, _LinearTerm):
-                F = t.features(U)
-                mean[:, t.k] += F @ t.a
-                F0 = F[:n_var]
-                var[:, t.k] += np.maximum(np.einsum("ij,ij->i", F0 @ t.G, F0), 0.0)
-            else:  # the kinematic prior: the commands as achieved
-                mean[:, 0] += 0.5 * (U[:, 1] + U[:, 3])
-                mean[:, 1] += (U[:, 3] - U[:, 1]) / t.track_width_m
-        return mean, var + self.noise_var
+            mean_ = np.tensordot(w, np.stack([p[0] for p in parts_]), axes=1)
+            _, var_ = moment_match(w, np.stack([p[0][:n_var] for p in parts_]),
+                                   np.stack([p[1] for p in parts_]))
+            return mean_, var_
+        mean_ = np.asarray(self.model.predict(U, check_range=False), dtype=float)
+        _, var_ = self.model.predict(U[:n_var], return_var=True, check_range=False)
+        return mean_, np.asarray(var_, dtype=float)
 
 
 def _gp_term(reg: Any, k: int, xs: Any, ys: Any) -> Any:
@@ -188,7 +280,7 @@ def _gp_term(reg: Any, k: int, xs: Any, ys: Any) -> Any:
         return _SETerm(k, xs.mean.copy(), 1.0 / (xs.scale * ls), Zt,
                        np.log(amp) - 0.5 * np.einsum("ij,ij->i", Zt, Zt), amp, w * scale,
                        const, scale ** 2,
-                       o.post.Li if sparse else None, o.post.LBi if sparse else None,
+                       _sparse_var_operator(o.post) if sparse else None,
                        None if sparse else np.asfortranarray(o.post.L))
     if isinstance(kern.k2, DotProduct):
         # k(x, z) = c (s0^2 + x . z) = c phi(x)^T D phi(z), phi = [1, x], D = diag(s0^2, 1..)
@@ -351,6 +443,81 @@ def ukf_step(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: np.ndarray 
     P = np.swapaxes(d * _WC[None, :, None], 1, 2) @ d
     mu[:, 2] = wrap_angle(mu[:, 2])
     return mu, 0.5 * (P + np.swapaxes(P, 1, 2)), mu_all[0], var
+
+
+#: ``ukf_step_single``: the 15 sigma points' rows among the 11 distinct states (mean, mean +
+#: columns, mean - columns; the four noise points repeat the mean)
+_ORDER = np.array([0, 1, 2, 3, 4, 5, 0, 0, 6, 7, 8, 9, 10, 0, 0])
+
+
+def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: float,
+                    model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`ukf_step` of one belief (``B = 1``), the streaming pipeline's command step.
+
+    The same arithmetic as :func:`ukf_step` without the batch axis: the 5 x 5 factor by one
+    LAPACK call (the UKF's jitter schedule only when it fails), the 11 distinct states and the
+    15 sigma points gathered by index, scalars as Python floats.
+
+    Parameters
+    ----------
+    mean : ndarray (5,)
+        ``[x, y, theta, v_prev, omega_prev]``.
+    cov : ndarray (5, 5)
+    cmd : ndarray (4,)
+        ``[l_{t-1}, l_t, r_{t-1}, r_t]`` (eq. 10).
+    dt : float
+    model : velocity model or CompiledVelocity
+
+    Returns
+    -------
+    mean, cov : ndarray (5,), (5, 5)
+    vw, var : ndarray (2,)
+        GP mean of ``(v, omega)`` at the belief's mean and its predictive variance there.
+    """
+    c = _compiled(model)
+    A = (_N_AUG + _LAM) * cov
+    S = small_cholesky(A)  # eq. (3.164), the state block
+    if S is None:
+        S = ukf._chol(A)
+    St = S.T  # rows: columns of S
+    Xs = np.empty((11, _N_STATE))  # the mean, mean + columns, mean - columns
+    Xs[0] = mean
+    np.add(mean, St, out=Xs[1:6])
+    np.subtract(mean, St, out=Xs[6:11])
+    U = np.empty((11, 6))  # eq. (10) inputs, the mean first (its variance is needed)
+    U[:, :4] = cmd
+    U[:, 4:] = Xs[:, 3:5]
+    mu_all, var = c.predict(U, 1)
+    var = var[0]
+    sd_v = _SQ * math.sqrt(max(var[0], 1e-12))
+    sd_w = _SQ * math.sqrt(max(var[1], 1e-12))
+    # velocities and states of the 15 sigma points in ukf.sigma_points' order
+    vw = mu_all.take(_ORDER, axis=0)
+    vw[6, 0] += sd_v
+    vw[7, 1] += sd_w
+    vw[13, 0] -= sd_v
+    vw[14, 1] -= sd_w
+    X = Xs.take(_ORDER, axis=0)
+    # the unicycle kinematics of the step (pipeline._propagate), every sigma point
+    th = X[:, 2]
+    dth = vw[:, 1] * dt
+    mid = th + 0.5 * dth
+    vdt = vw[:, 0] * dt
+    Y = np.empty((15, _N_STATE))
+    np.add(X[:, 0], vdt * np.cos(mid), out=Y[:, 0])
+    np.add(X[:, 1], vdt * np.sin(mid), out=Y[:, 1])
+    np.add(th, dth, out=Y[:, 2])
+    Y[:, 3:5] = vw
+    mu = _WM @ Y
+    ang = Y[:, 2]
+    mu[2] = math.atan2(_WM @ np.sin(ang), _WM @ np.cos(ang))  # circular mean
+    d = Y - mu
+    d[:, 2] = wrap_angle(d[:, 2])
+    P = (d.T * _WC) @ d
+    mu[2] = wrap_angle(mu[2])
+    P += P.T
+    P *= 0.5
+    return mu, P, mu_all[0], var
 
 
 @dataclass(frozen=True)

@@ -103,6 +103,15 @@ class _RangeCheck:
             self.warned = True
         return bool(out)
 
+    def commands_outside(self, cmd: np.ndarray) -> bool:
+        """What :meth:`check` says (without a warning) for one step's commands ``[l_{t-1},
+        l_t, r_{t-1}, r_t]`` (4,): the same bounds in Python floats (the streaming pipeline
+        checks every command step)."""
+        m = self.margin
+        return any(c < lo - m * (hi - lo) or c > hi + m * (hi - lo)
+                   for c, lo, hi in zip(cmd.tolist(), self.lo[:4].tolist(),
+                                        self.hi[:4].tolist(), strict=True))
+
 
 #: Hyperparameter boxes in standardised units (inputs and targets have unit spread): length
 #: scales from a twentieth of the data's spread to a hundred times it, noise from 1e-4 to 10
