@@ -25,7 +25,6 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from scipy.special import softmax
 
 from terragp.errors import InputError
 
@@ -134,9 +133,15 @@ def softmax_expectation_projected(g: np.ndarray, S: np.ndarray, n_quadrature: in
     R = U * np.sqrt(np.maximum(lam, 0.0))[:, None, :]  # S = R R^T
     BR = np.einsum("ci,mij->mcj", B, R)  # (M, C, C-1): f = B g + B R z (mod 1)
     Bg = g @ B.T  # (M, C)
+    Zt = Z.T
     out = np.empty((m, k + 1))
     step = max(1, 65_536 // max(Z.shape[0], 1))
     for i in range(0, m, step):
-        f = Bg[i:i + step, None, :] + np.einsum("mcj,sj->msc", BR[i:i + step], Z)
-        out[i:i + step] = np.einsum("msc,s->mc", softmax(f, axis=2), W)
+        f = BR[i:i + step] @ Zt  # (M, C, S): the latent at every node, a class per row
+        f += Bg[i:i + step, :, None]
+        # the softmax of every node (shifted by its largest entry, as scipy.special.softmax)
+        f -= f.max(axis=1, keepdims=True)
+        np.exp(f, out=f)
+        f /= f.sum(axis=1, keepdims=True)
+        np.matmul(f, W, out=out[i:i + step])
     return out

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from terragp._linalg import cholesky, solve_lower, solve_upper
+from terragp._linalg import cholesky, solve_lower, solve_upper, sym_matvec
 
 __all__ = ["ProjectedLatent", "compile_latent"]
 
@@ -65,6 +65,12 @@ class ProjectedLatent:
     mean: Any
     se: tuple[np.ndarray, np.ndarray, float] | None = None
 
+    def __post_init__(self) -> None:
+        # the c * SE prior variance k(x, x) = c, recovered from the first training input's
+        # exponent (the same number for every window: computed once)
+        self._kss = (float(np.exp(self.se[1][0] + 0.5 * self.se[0][0] @ self.se[0][0]))
+                     if self.se is not None else 0.0)
+
     def _kernel_rows(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.se is not None:
             Xt, z2, ls = self.se
@@ -73,7 +79,7 @@ class ProjectedLatent:
             D += z2[:, None]
             D -= 0.5 * np.einsum("ij,ij->i", u, u)[None, :]
             np.exp(D, out=D)
-            return D, np.full(X.shape[0], float(np.exp(z2[0] + 0.5 * Xt[0] @ Xt[0])))
+            return D, np.full(X.shape[0], self._kss)
         with np.errstate(over="ignore", invalid="ignore"):
             return self.kernel(self.X_train, X), self.kernel.diag(X)
 
@@ -86,7 +92,14 @@ class ProjectedLatent:
             ms = self.mean(X)
         g = (ms[:, None] + Ks.T @ self.a) @ self.B  # line 4, projected (B^T 1 = 0: m* drops)
         Kz = Ks[self.idx]  # (m, M)
-        q = np.einsum("pim,im->mp", (self.G @ Kz).reshape(-1, m, Kz.shape[1]), Kz)
+        if Kz.shape[1] == 1:  # one window (the streaming pipeline): k_Z^T G_p k_Z by dsymv,
+            # which reads one triangle of each symmetric G_p, half of G's memory per window
+            # (G_p = G_p^T: its C-ordered block read as the Fortran-ordered G_p^T)
+            kz = Kz[:, 0]
+            q = np.array([[float(kz @ sym_matvec(self.G[p * m:(p + 1) * m].T, kz))
+                           for p in range(self.G.shape[0] // m)]])
+        else:
+            q = np.einsum("pim,im->mp", (self.G @ Kz).reshape(-1, m, Kz.shape[1]), Kz)
         S = np.empty((X.shape[0], k, k))
         p = 0
         for i in range(k):

@@ -401,22 +401,25 @@ class DynamicPredictor:
         if t.size == 0:
             return
         prev = self._last_imu_ns
-        d = np.diff(t, prepend=prev) if prev is not None else np.diff(t)
-        if np.any(d <= 0):
+        n = t.size
+        d = t[1:] - t[:-1]
+        first = int(t[0]) - prev if prev is not None else 1
+        if first <= 0 or (n > 1 and bool(np.any(d <= 0))):
             raise InputError("IMU timestamps went backwards or repeated; feed samples in time "
                              "order")
         # split at gaps and NaNs: a window never spans either
-        n = t.size
-        breaks = np.zeros(n, dtype=bool)
-        if prev is not None:
-            np.greater(d, 1.5 * self.period_ns, out=breaks)
-        else:
-            np.greater(d, 1.5 * self.period_ns, out=breaks[1:])
-        nan = ~np.isfinite(a)
-        stops = np.flatnonzero(breaks | nan).tolist()  # the samples that end a run
-        if stops:
+        gap = 1.5 * self.period_ns
+        gaps = d > gap
+        finite = np.isfinite(a)
+        if (prev is not None and first > gap) or bool(np.any(gaps)) or not bool(np.all(finite)):
+            breaks = np.concatenate([[prev is not None and first > gap], gaps])
+            nan = ~finite
+            stops = np.flatnonzero(breaks | nan).tolist()  # the samples that end a run
             self.n_gaps += int(np.sum(breaks))
             self.n_nan += int(np.sum(nan))
+        else:  # the usual batch: one run of good samples
+            breaks = nan = gaps  # never read: no sample is a stop
+            stops = []
         stops.append(n)
         s = 0  # stops[s]: the first stop at or after i
         i = 0
