@@ -521,16 +521,18 @@ class GPTerrainClassifier(TerrainClassifier):
 
     def _projected(self, model):
         """The fast predictor of ``model`` (``cov_inducing``), compiled once per model."""
+        cache = self.__dict__.get("_projected_cache")
+        if (cache is not None and cache[0] is model
+                and cache[1] == getattr(self, "cov_inducing", None)):
+            return cache[2]  # every window after the first
         from terragp.gp.inference import MulticlassPosterior
         from terragp.motion.classifier_fast import compile_latent
 
         if (getattr(self, "cov_inducing", None) is None
                 or not isinstance(getattr(model, "posterior_", None), MulticlassPosterior)):
             return None
-        cache = self.__dict__.get("_projected_cache")
-        if cache is None or cache[0] is not model or cache[1] != self.cov_inducing:
-            cache = (model, self.cov_inducing, compile_latent(model, self.cov_inducing))
-            self._projected_cache = cache
+        cache = (model, self.cov_inducing, compile_latent(model, self.cov_inducing))
+        self._projected_cache = cache
         return cache[2]
 
 
