@@ -101,9 +101,10 @@ def _check_prob(p: np.ndarray, name: str, n: int | None = None) -> np.ndarray:
     if p.ndim != 1 or (n is not None and p.size != n):
         raise InputError(f"{name} must be a vector of {n or 'C'} probabilities, "
                          f"got shape {p.shape}")
-    if not np.all(np.isfinite(p)) or np.any(p < 0) or p.sum() <= 0:
+    total = p.sum()
+    if not np.all(np.isfinite(p)) or np.any(p < 0) or total <= 0:
         raise InputError(f"{name} must be finite, non-negative and not all zero, got {p}")
-    return p / p.sum()
+    return p / total
 
 
 def initial_state(n_classes: int, prior: np.ndarray | None = None) -> BeliefState:
@@ -335,9 +336,8 @@ def observation_likelihood(proba: np.ndarray, confusion: np.ndarray | None = Non
     """
     p = _check_prob(proba, "proba")
     C = p.size
-    if confusion is None:
-        post = np.eye(C)
-    else:
+    post: np.ndarray | None = None  # without a confusion p(x | c) = [x = c]: the sum is p
+    if confusion is not None:
         M = np.asarray(confusion, dtype=float)
         if M.shape != (C, C) or np.any(M < 0) or not np.all(np.isfinite(M)):
             raise InputError(f"confusion must be a non-negative ({C}, {C}) count matrix, "
@@ -347,7 +347,8 @@ def observation_likelihood(proba: np.ndarray, confusion: np.ndarray | None = Non
         if prior is None:
             prior = M.sum(axis=1)
     pri = np.full(C, 1.0 / C) if prior is None else _check_prob(prior, "prior", C)
-    return (post @ p) / pri  # seed 001, eq. (13): sum_c p(x|c) p(c|z) / p(x)
+    num = p if post is None else post @ p
+    return num / pri  # seed 001, eq. (13): sum_c p(x|c) p(c|z) / p(x)
 
 
 def predict(state: BeliefState, T: np.ndarray) -> BeliefState:

@@ -36,6 +36,7 @@ the same GP in :mod:`terragp.evaluation.ukf_monte_carlo`.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -474,7 +475,7 @@ class DynamicPredictor:
 
         Returns the pose belief at ``stamp_ns`` (Algorithm 1, lines 9-11).
         """
-        if not (np.isfinite(left) and np.isfinite(right)):
+        if not (math.isfinite(left) and math.isfinite(right)):
             raise InputError(f"command contains NaN or inf: left={left}, right={right}")
         if self._pending is not None:
             t0, l0, r0, terr = self._pending
