@@ -13,11 +13,16 @@ contractions.
 The velocity models are *compiled* (:func:`compile_velocity`) into flat arrays: per GP of the
 model and of its prior chain (a residual GP over the pooled model, :mod:`terragp.motion.
 velocity`) the input scaling, the inducing (sparse) or training (exact) inputs, the mean
-weights and the variance operator. An ARD squared exponential GP then costs one matrix product
-and one ``exp`` per (point, inducing input); a linear-kernel GP (RW eq. 4.17) collapses to a
-weight vector and a 7 x 7 matrix (its mean and variance are linear and quadratic in
-``[1, x]``), O(1) in the training set. Models the compiler does not know (the SVR baseline) are
-evaluated through their ``predict``.
+weights and the variance operator. All ARD squared exponential GPs of a model (both outputs,
+the prior chain; or of every component of the prior mixture) then cost one matrix product and
+one ``exp`` per (point, inducing input) together (:class:`_Fused`); a linear-kernel GP (RW eq.
+4.17) collapses to a weight vector and a 7 x 7 matrix (its mean and variance are linear and
+quadratic in ``[1, x]``), O(1) in the training set. Models the compiler does not know (the SVR
+baseline) are evaluated through their ``predict``.
+
+:func:`ukf_step_single` is :func:`ukf_step` for one belief, the streaming pipeline's command
+step (:func:`terragp.motion.pipeline.velocity_step`): the same arithmetic with fewer, smaller
+array operations (equal to the batched step to 1e-10, ``tests/motion/test_fast_step.py``).
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from terragp._geometry import wrap_angle
 from terragp._linalg import small_cholesky
 from terragp.errors import InputError
 from terragp.filters import ukf
+from terragp.motion.mixture import moment_match
 
 __all__ = ["CompiledVelocity", "RolloutResult", "compile_velocity", "rollout", "ukf_step",
            "ukf_step_single"]
@@ -231,8 +237,6 @@ class CompiledVelocity:
             self._weights = np.array([wk for wk, _ in mixture])
 
     def predict(self, U: np.ndarray, n_var: int) -> tuple[np.ndarray, np.ndarray]:
-        from terragp.motion.mixture import moment_match
-
         if self._fused is not None:
             mean, var = self._fused.predict(U, n_var)
             if self.mixture is None:
