@@ -36,6 +36,7 @@ the same GP in :mod:`terragp.evaluation.ukf_monte_carlo`.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -49,6 +50,7 @@ from terragp.logs import DriveLog
 from terragp.motion.dataset import VelocityDataset
 from terragp.motion.features import DEFAULT_TAU_MPS, WINDOW, fft_features
 from terragp.motion.mixture import MIXTURE_LABEL, MixtureVelocityModel
+from terragp.motion.rollout import _compiled, ukf_step_single
 from terragp.motion.velocity import OutOfRangeWarning
 
 __all__ = [
@@ -143,6 +145,17 @@ def _means_and_var(model: VelocityModel, inp: np.ndarray) -> tuple[np.ndarray, n
     return mean, var[0]
 
 
+def _out_of_range(model: VelocityModel, x: np.ndarray, cmd: np.ndarray) -> bool:
+    """Whether one step's commands lie outside the model's training range (no warning)."""
+    range_check = getattr(model, "range_", None)
+    if range_check is None:
+        return False
+    commands_outside = getattr(range_check, "commands_outside", None)
+    if commands_outside is not None:  # the same bounds for one step's commands alone
+        return bool(commands_outside(cmd))
+    return bool(range_check.check(_inputs(x[None, :], cmd), model.name, warn=False))
+
+
 def velocity_step(state: ukf.GaussianState, model: VelocityModel, cmd: np.ndarray, dt: float,
                   use_ukf: bool = True, noise: str = "augmented"
                   ) -> tuple[ukf.GaussianState, np.ndarray, np.ndarray, bool]:
@@ -180,23 +193,17 @@ def velocity_step(state: ukf.GaussianState, model: VelocityModel, cmd: np.ndarra
     x = state.mean
     cmd = np.asarray(cmd, dtype=float)
     dt = float(dt)
-    oor = False
-    range_check = getattr(model, "range_", None)
-    if range_check is not None:
-        oor = bool(range_check.check(_inputs(x[None, :], cmd), model.name, warn=False))
+    oor = _out_of_range(model, x, cmd)
     if not use_ukf:
         vw, var = _means_and_var(model, _inputs(x[None, :], cmd))
         m = _propagate(x[None, :], vw, dt)[0]
         m[2] = ukf.wrap_angle(m[2])
         return ukf.GaussianState(m, np.zeros_like(state.cov)), vw[0], var, oor
     if noise == "augmented":
-        from terragp.motion.rollout import _compiled, ukf_step
-
         c = _compiled(model)
-        if c.model is None:  # compiled: the same step as arrays (motion.rollout, B = 1)
-            mu, P, vw_c, var_c = ukf_step(x[None, :], state.cov[None], cmd[None, :],
-                                          dt, c)
-            return ukf.GaussianState(mu[0], P[0]), vw_c[0], var_c[0], oor
+        if c.model is None:  # compiled: the batched step's arithmetic for one belief
+            mu, P, vw_c, var_c = ukf_step_single(x, state.cov, cmd, dt, c)
+            return ukf.GaussianState.trusted(mu, P), vw_c, var_c, oor
     gp: dict[str, np.ndarray] = {}
     if noise == "augmented":
         def transition_aug(X: np.ndarray, W: np.ndarray) -> np.ndarray:
@@ -395,32 +402,43 @@ class DynamicPredictor:
         if t.size == 0:
             return
         prev = self._last_imu_ns
-        d = np.diff(np.concatenate([[prev], t])) if prev is not None else np.diff(t)
-        if np.any(d <= 0):
+        n = t.size
+        d = t[1:] - t[:-1]
+        first = int(t[0]) - prev if prev is not None else 1
+        if first <= 0 or (n > 1 and bool(np.any(d <= 0))):
             raise InputError("IMU timestamps went backwards or repeated; feed samples in time "
                              "order")
         # split at gaps and NaNs: a window never spans either
-        breaks = np.zeros(t.size, dtype=bool)
-        if prev is not None:
-            breaks |= np.concatenate([[t[0] - prev], np.diff(t)]) > 1.5 * self.period_ns
-        else:
-            breaks[1:] |= np.diff(t) > 1.5 * self.period_ns
-        nan = ~np.isfinite(a)
-        self.n_gaps += int(np.sum(breaks))
-        self.n_nan += int(np.sum(nan))
+        gap = 1.5 * self.period_ns
+        gaps = d > gap
+        finite = np.isfinite(a)
+        if (prev is not None and first > gap) or bool(np.any(gaps)) or not bool(np.all(finite)):
+            breaks = np.concatenate([[prev is not None and first > gap], gaps])
+            nan = ~finite
+            stops = np.flatnonzero(breaks | nan).tolist()  # the samples that end a run
+            self.n_gaps += int(np.sum(breaks))
+            self.n_nan += int(np.sum(nan))
+        else:  # the usual batch: one run of good samples
+            breaks = nan = gaps  # never read: no sample is a stop
+            stops = []
+        stops.append(n)
+        s = 0  # stops[s]: the first stop at or after i
         i = 0
-        while i < t.size:
-            if breaks[i]:
-                self._n = self._new = 0
-            if nan[i]:
-                self._n = self._new = 0
-                i += 1
-                continue
+        while i < n:
+            while stops[s] < i:
+                s += 1
+            if stops[s] == i:
+                if breaks[i]:
+                    self._n = self._new = 0
+                if nan[i]:
+                    self._n = self._new = 0
+                    i += 1
+                    continue
+                nxt = stops[s + 1]
+            else:
+                nxt = stops[s]
             # copy a run of good samples up to the next break/NaN or window completion
-            j = i + 1
-            limit = min(t.size, i + (self.window - self._new))
-            while j < limit and not breaks[j] and not nan[j]:
-                j += 1
+            j = min(nxt, i + (self.window - self._new))
             seg = a[i:j]
             k = seg.size
             if k >= self.window:
@@ -457,7 +475,7 @@ class DynamicPredictor:
 
         Returns the pose belief at ``stamp_ns`` (Algorithm 1, lines 9-11).
         """
-        if not (np.isfinite(left) and np.isfinite(right)):
+        if not (math.isfinite(left) and math.isfinite(right)):
             raise InputError(f"command contains NaN or inf: left={left}, right={right}")
         if self._pending is not None:
             t0, l0, r0, terr = self._pending
