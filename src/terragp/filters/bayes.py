@@ -53,6 +53,7 @@ windows (a Beta prior keeps it below 1), :func:`transition_tensor` spreads the r
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,8 +102,8 @@ def _check_prob(p: np.ndarray, name: str, n: int | None = None) -> np.ndarray:
     if p.ndim != 1 or (n is not None and p.size != n):
         raise InputError(f"{name} must be a vector of {n or 'C'} probabilities, "
                          f"got shape {p.shape}")
-    total = p.sum()
-    if not np.all(np.isfinite(p)) or np.any(p < 0) or total <= 0:
+    total = float(p.sum())
+    if not math.isfinite(total) or total <= 0 or float(p.min()) < 0:  # NaN/inf: a sum not finite
         raise InputError(f"{name} must be finite, non-negative and not all zero, got {p}")
     return p / total
 

@@ -395,8 +395,12 @@ class DynamicPredictor:
     # -- IMU -----------------------------------------------------------------------------
     def add_imu(self, stamp_ns: np.ndarray, az: np.ndarray) -> None:
         """Feed vertical-acceleration samples (any number, in time order)."""
-        t = np.atleast_1d(np.asarray(stamp_ns, dtype=np.int64))
-        a = np.atleast_1d(np.asarray(az, dtype=float))
+        t = np.asarray(stamp_ns, dtype=np.int64)
+        a = np.asarray(az, dtype=float)
+        if t.ndim == 0:
+            t = t.reshape(1)
+        if a.ndim == 0:
+            a = a.reshape(1)
         if t.shape != a.shape:
             raise InputError(f"IMU stamps and samples differ in length: {t.shape} vs {a.shape}")
         if t.size == 0:
@@ -405,14 +409,14 @@ class DynamicPredictor:
         n = t.size
         d = t[1:] - t[:-1]
         first = int(t[0]) - prev if prev is not None else 1
-        if first <= 0 or (n > 1 and bool(np.any(d <= 0))):
+        if first <= 0 or (n > 1 and bool((d <= 0).any())):  # ndarray methods: no dispatch
             raise InputError("IMU timestamps went backwards or repeated; feed samples in time "
                              "order")
         # split at gaps and NaNs: a window never spans either
         gap = 1.5 * self.period_ns
         gaps = d > gap
         finite = np.isfinite(a)
-        if (prev is not None and first > gap) or bool(np.any(gaps)) or not bool(np.all(finite)):
+        if (prev is not None and first > gap) or bool(gaps.any()) or not bool(finite.all()):
             breaks = np.concatenate([[prev is not None and first > gap], gaps])
             nan = ~finite
             stops = np.flatnonzero(breaks | nan).tolist()  # the samples that end a run
