@@ -143,6 +143,16 @@ def halving_step(a: np.ndarray, Ka: np.ndarray, da: np.ndarray, Kda: np.ndarray,
         step *= 0.5
     return step, a_try, Ka_try, psi_try
 
+
+def newton_update(a: np.ndarray, Ka: np.ndarray, da: np.ndarray, Kda: np.ndarray, psi: float,
+                  psi_of, tol: float) -> tuple[float, np.ndarray, np.ndarray, float, bool]:
+    """One binary Newton update: :func:`halving_step`, then RW Alg. 3.1's stopping rule (the
+    gain of ``Psi`` below ``tol`` and the largest latent change below ``sqrt(tol)``).
+    Returns ``(step, a, Ka, psi, converged)``."""
+    step, a_new, Ka_new, psi_new = halving_step(a, Ka, da, Kda, psi, psi_of)
+    df = float(np.max(np.abs(step * Kda))) if Kda.size else 0.0
+    return step, a_new, Ka_new, psi_new, bool(psi_new - psi < tol and df < math.sqrt(tol))
+
 def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Likelihood, *,
                    a0: np.ndarray | None = None, tol: float = 1e-10, max_iter: int = 100,
                    solver: str = "auto", cg_tol: float = 1e-9, max_cg: int | None = None,
@@ -223,13 +233,9 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
         else:  # K a_new = K b - K W^1/2 z: CG formed K W^1/2 z already
             Kda = Kb - KsWz - Ka
         # step halving: Psi must not decrease
-        step, a_try, Ka_try, psi_try = halving_step(a, Ka, da, Kda, psi, psi_of)
-        df = float(np.max(np.abs(step * Kda))) if n else 0.0
-        gain = psi_try - psi
-        a, Ka, psi = a_try, Ka_try, psi_try
+        _, a, Ka, psi, converged = newton_update(a, Ka, da, Kda, psi, psi_of, tol)
         f = Ka + m
-        if gain < tol and df < math.sqrt(tol):
-            converged = True
+        if converged:
             break
     if not converged:
         warnings.warn(

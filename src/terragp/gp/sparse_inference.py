@@ -47,7 +47,7 @@ from scipy.special import logsumexp, softmax
 
 from terragp._linalg import cho_solve, cholesky, solve_lower
 from terragp.errors import ConvergenceWarning
-from terragp.gp.inference import halving_step, positive_W
+from terragp.gp.inference import halving_step, newton_update, positive_W
 from terragp.gp.likelihoods import Likelihood
 from terragp.gp.solvers import conjugate_gradients
 
@@ -251,13 +251,9 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
                 LA_pre, by_cg = (LA_pre, True) if LA_new is None else (LA_new, False)
             Kda = prior.matvec(da)
             # step halving: Psi must not decrease
-            step, a_try, Ka_try, psi_try = halving_step(a, Ka, da, Kda, psi, psi_of)
-            df = float(np.max(np.abs(step * Kda))) if n else 0.0
-            gain = psi_try - psi
-            a, Ka, psi = a_try, Ka_try, psi_try
+            step, a, Ka, psi, converged = newton_update(a, Ka, da, Kda, psi, psi_of, tol)
             f = Ka + m
-            if gain < tol and df < math.sqrt(tol):
-                converged = True
+            if converged:
                 break
             if by_cg and step < 1.0:
                 LA_pre = None  # a CG step that had to be shortened: factorise the next one
