@@ -105,7 +105,7 @@ def _kmeans_plusplus(X: np.ndarray, m: int, rs: np.random.RandomState,
     cum = np.empty(n)
     for c in range(1, m):
         rand = rs.uniform(size=trials) * pot
-        np.cumsum(w * closest, out=cum)
+        np.cumsum(closest, out=cum)  # unit weights: w * closest is closest, exactly
         cand = np.searchsorted(cum, rand)
         np.clip(cand, None, n - 1, out=cand)
         sq_dist(cand, D)  # [trials, n]

@@ -153,6 +153,7 @@ def newton_update(a: np.ndarray, Ka: np.ndarray, da: np.ndarray, Kda: np.ndarray
     df = float(np.max(np.abs(step * Kda))) if Kda.size else 0.0
     return step, a_new, Ka_new, psi_new, bool(psi_new - psi < tol and df < math.sqrt(tol))
 
+
 def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Likelihood, *,
                    a0: np.ndarray | None = None, tol: float = 1e-10, max_iter: int = 100,
                    solver: str = "auto", cg_tol: float = 1e-9, max_cg: int | None = None,

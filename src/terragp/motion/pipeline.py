@@ -395,12 +395,8 @@ class DynamicPredictor:
     # -- IMU -----------------------------------------------------------------------------
     def add_imu(self, stamp_ns: np.ndarray, az: np.ndarray) -> None:
         """Feed vertical-acceleration samples (any number, in time order)."""
-        t = np.asarray(stamp_ns, dtype=np.int64)
-        a = np.asarray(az, dtype=float)
-        if t.ndim == 0:
-            t = t.reshape(1)
-        if a.ndim == 0:
-            a = a.reshape(1)
+        t = np.atleast_1d(np.asarray(stamp_ns, dtype=np.int64))
+        a = np.atleast_1d(np.asarray(az, dtype=float))
         if t.shape != a.shape:
             raise InputError(f"IMU stamps and samples differ in length: {t.shape} vs {a.shape}")
         if t.size == 0:
