@@ -9,7 +9,7 @@ from scipy.special import expit
 from terragp.gp import GPClassifier, LogMean, RobustLogistic, berczi_kernel
 from terragp.gp import inference as inf
 from terragp.gp.kernels import ConstantKernel, SquaredExponential
-from terragp.gp.likelihoods import Logistic, get_likelihood
+from terragp.gp.likelihoods import Logistic, Probit, get_likelihood
 from terragp.gp.serialize import estimator_from_state, estimator_to_state
 
 F = np.linspace(-25.0, 25.0, 201)
@@ -141,3 +141,29 @@ def test_state_round_trip_keeps_the_likelihood():
     back = estimator_from_state(*estimator_to_state(est))
     assert isinstance(back.likelihood_, RobustLogistic) and back.likelihood_.epsilon == 0.05
     np.testing.assert_allclose(back.predict_proba(X), est.predict_proba(X), rtol=1e-10)
+
+
+@pytest.mark.parametrize("n_inducing", [None, 8])
+@pytest.mark.parametrize("lik", [RobustLogistic(0.3), Probit()])
+def test_state_round_trip_keeps_a_likelihood_object(lik, n_inducing):
+    """A likelihood given as an object is saved as its string form (it was dropped, and the
+    file reloaded as a logistic classifier)."""
+    X, y = _problem()
+    y = (y > 0).astype(int)
+    est = GPClassifier(kernel=ConstantKernel(4.0) * SquaredExponential(1.0), likelihood=lik,
+                       optimizer=None, n_inducing=n_inducing, random_state=0).fit(X, y)
+    back = estimator_from_state(*estimator_to_state(est))
+    assert type(back.likelihood_) is type(lik)
+    assert getattr(back.likelihood_, "epsilon", None) == getattr(lik, "epsilon", None)
+    np.testing.assert_allclose(back.predict_proba(X), est.predict_proba(X), rtol=1e-10)
+
+
+def test_a_likelihood_without_a_string_form_is_refused_at_save():
+    class Mine(Logistic):
+        name = "mine"
+
+    X, y = _problem()
+    est = GPClassifier(kernel=ConstantKernel(4.0) * SquaredExponential(1.0), likelihood=Mine(),
+                       optimizer=None).fit(X, (y > 0).astype(int))
+    with pytest.raises(ValueError, match="cannot save .* likelihood"):
+        estimator_to_state(est)

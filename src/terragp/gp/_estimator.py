@@ -13,6 +13,7 @@ from typing import Any
 from sklearn.base import BaseEstimator, clone
 
 from terragp.gp.kernels import ConstantKernel, Kernel, SquaredExponential
+from terragp.gp.likelihoods import Likelihood
 from terragp.gp.means import Mean, ZeroMean
 
 __all__ = ["STATE_VERSION", "check_kernel_mean", "check_state", "chunks", "json_params",
@@ -25,13 +26,28 @@ _STATE_SKIP = ("kernel", "mean", "random_state")
 
 
 def json_params(est: BaseEstimator) -> dict[str, Any]:
-    """The JSON-able constructor parameters (kernels and means go as specs, callables as None)."""
+    """The JSON-able constructor parameters (kernels and means go as specs, callables as None,
+    a likelihood object as the string that resolves back to it).
+
+    Raises
+    ------
+    ValueError
+        A likelihood object with no string form (a user's own :class:`Likelihood` subclass):
+        it could not be rebuilt from the file, so it is refused rather than saved as another.
+    """
     out: dict[str, Any] = {}
     for k, v in est.get_params(deep=False).items():
         if k in _STATE_SKIP:
             continue
         if k == "optimizer" and callable(v):
             v = None
+        if isinstance(v, Likelihood):
+            spec = v.spec()
+            if spec is None:
+                raise ValueError(f"cannot save a {type(est).__name__} with the likelihood {v!r}: "
+                                 "a model file stores 'logistic', 'probit' or "
+                                 "'robust_logistic:EPS'; fit with one of those to save it")
+            v = spec
         if isinstance(v, tuple):
             v = list(v)
         if isinstance(v, (str, int, float, bool, list)) or v is None:

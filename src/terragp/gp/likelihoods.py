@@ -41,6 +41,11 @@ class Likelihood:
                       n_quadrature: int = 64) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
 
+    def spec(self) -> str | None:
+        """The string :func:`get_likelihood` resolves back to this likelihood, or None when
+        there is none (a user's own subclass): what a model file stores."""
+        return self.name if self.name in ("logistic", "probit") else None
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
 
@@ -185,6 +190,9 @@ class RobustLogistic(Likelihood):
         if not 0.0 < epsilon < 1.0:
             raise ValueError(f"epsilon={epsilon} must be in (0, 1)")
         self.epsilon = epsilon
+
+    def spec(self) -> str:
+        return f"robust_logistic:{self.epsilon:.17g}"
 
     def derivatives(self, y, f):
         eps = self.epsilon
