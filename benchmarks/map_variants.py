@@ -1,7 +1,8 @@
 """Experiment: two changes to the map's learner, scored against the simulator's ground truth.
 
 Not a speed benchmark: it redraws ``terragp traversability reproduce``'s map of a seed with
-variants of the two noise-aware GPCs (docs/traversability.md, "Two things tried"):
+variants of the two noise-aware GPCs (docs/traversability.md, "Two more things tried" and
+"Where seed 0's height GPC loses"):
 
 1. **Training at more headings.** Every driven (traversable) patch is also added turned by
    180 degrees (``rev``: the robot could have driven it backwards), or by 90, 180 and 270 degrees
@@ -10,6 +11,21 @@ variants of the two noise-aware GPCs (docs/traversability.md, "Two things tried"
    could drive down.
 2. **The mean of the two robust GPCs' maps** (``p = (p_height + p_gestalt) / 2`` per cell and
    heading, the worst heading taken after the mean).
+3. **The heuristic as the prior mean** (``prior_mean``): the height GPC's log mean taken over
+   the heuristic's score instead of the patch's norm, ``m(x) = theta1 log(theta2 s(x)^2)`` with
+   ``s = max(slope / slope_max, roughness / roughness_max, step / step_max)`` (the run's
+   fold-median thresholds), ``theta1, theta2`` fitted to the labels as
+   :func:`terragp.terrain.classifiers.fit_log_mean` fits the norm's. Far from the labels the
+   map then falls back to the heuristic instead of to the norm.
+4. **Class-conditional label noise** (``label_noise``): the robust likelihood's symmetric
+   ``epsilon / 2`` floor replaced by one per label, ``p(y = 1 | f) = rho0 + (1 - rho0 - rho1)
+   sigma(f)`` (Natarajan et al. 2013): ``rho0`` the share of safe terrain labelled
+   untraversable (the poses ahead of a press that are safe), ``rho1`` of hazards labelled
+   traversable (driven over). ``(rho0, rho1) = (0.05, 0.05)`` is the default robust GPC.
+
+``fringe`` is a diagnosis, not a variant: for the three methods' own maps it prints, for the
+truly safe cells by their distance to the nearest truly untraversable cell, the share the map
+calls untraversable (p > 0.5) and their median p (where a map loses ROC AUC).
 
 Each map model uses the fold-median hyperparameters of a finished ``reproduce`` run of the same
 seed (``--from DIR``: its ``metrics.json``), and is scored as ``reproduce`` scores its maps
@@ -19,7 +35,7 @@ odometry frame). Nothing here feeds back into the library's defaults.
 Usage (from the repository root)::
 
     terragp traversability reproduce --seed 0 --out /tmp/r0
-    python benchmarks/map_variants.py --seed 0 --from /tmp/r0
+    python benchmarks/map_variants.py --seed 0 --from /tmp/r0 [--variants turns mean ...]
 """
 
 from __future__ import annotations
@@ -34,6 +50,50 @@ import numpy as np
 
 METHODS = ("gpc_height_robust", "gpc_gestalt_robust", "heuristic_gestalt")
 TURNS = {"own": [], "rev": [4], "quarter": [2, 4, 6]}  # k of 8 headings: 2 pi k / 8
+VARIANTS = ("turns", "mean", "prior_mean", "label_noise", "fringe")
+#: (rho0, rho1) of the label-noise variant; the first is the default robust likelihood.
+NOISE_RATES = ((0.05, 0.05), (0.15, 0.02), (0.3, 0.02), (0.45, 0.01))
+
+
+def flip_logistic(rho0: float, rho1: float):
+    """``p(y = +1 | f) = rho0 + c sigma(f)``, ``p(y = -1 | f) = rho1 + c sigma(-f)``,
+    ``c = 1 - rho0 - rho1``: :class:`terragp.gp.RobustLogistic`'s derivatives with the floor
+    ``epsilon / 2`` made ``rho0`` or ``rho1`` by the label (the two agree at ``rho0 = rho1 =
+    epsilon / 2``; its ``predict_proba`` is the class's, ``sigma`` under the Gaussian)."""
+    from scipy.special import expit, log_expit
+
+    from terragp.gp.likelihoods import RobustLogistic
+
+    class FlipLogistic(RobustLogistic):
+        def __init__(self) -> None:
+            super().__init__(rho0 + rho1)
+
+        def derivatives(self, y, f):
+            r = np.where(y > 0, rho0, rho1)
+            a = 1.0 - rho0 - rho1
+            z = y * f
+            s = expit(z)
+            g = s * (1.0 - s)
+            lp = np.logaddexp(np.log(r), np.log(a) + log_expit(z))
+            q = a * g / (r + a * s)
+            u = 1.0 - 2.0 * s
+            return lp, y * q, q * u - q * q, y * (q * (u * u - 2.0 * g) - 3.0 * q * q * u
+                                                  + 2.0 * q ** 3)
+
+    return FlipLogistic()
+
+
+def heuristic_log_mean(theta1: float, theta2: float, scale: float, thresholds: np.ndarray):
+    """The log mean over the heuristic's score of an origin-scaled height patch."""
+    from terragp.gp.means import LogMean
+    from terragp.terrain.gestalt import gestalt_features
+
+    class HeuristicLogMean(LogMean):
+        def _log_term(self, X):
+            s = np.max(gestalt_features(np.asarray(X) * scale) / thresholds, axis=1)
+            return np.log(self.theta2 * np.maximum(s * s, self.min_sq_norm))
+
+    return HeuristicLogMean(theta1, theta2, theta1_bounds="fixed", theta2_bounds="fixed")
 
 
 def main() -> None:
@@ -41,6 +101,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--from", dest="run", required=True,
                     help="folder of a finished `terragp traversability reproduce --seed S` run")
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
     args = ap.parse_args()
 
     from terragp._threads import limit_blas_threads
@@ -83,7 +144,9 @@ def main() -> None:
             rep = REPRESENTATION[m]
             X0, XK, y0 = ps.features(rep), ps.features_at_headings(rep), ps.y
             driven = (ps.source == DRIVEN) & (y0 == 0)
-            for turn, ks in (TURNS.items() if m.endswith("_robust") else [("own", [])]):
+            turns = TURNS.items() if m.endswith("_robust") and "turns" in args.variants \
+                else [("own", [])]
+            for turn, ks in turns:
                 Xs, ys = [X0], [y0]
                 for k in ks:  # the driven patches turned by 2 pi k / 8, where complete
                     ok = driven & np.all(np.isfinite(XK[k]), axis=1)
@@ -104,11 +167,110 @@ def main() -> None:
                 if turn == "own":
                     per_heading[m] = tmap.probability_per_heading
                 report(m, turn, len(y), tmap.probability)
-    mean = 0.5 * (per_heading["gpc_height_robust"] + per_heading["gpc_gestalt_robust"])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # cells with no complete heading
-        worst = np.nanmax(mean, axis=0)  # the map's rule: the worst heading
-    report("mean of robust GPCs", "own", len(ps), worst)
+        if "prior_mean" in args.variants or "label_noise" in args.variants:
+            _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report)
+    if "fringe" in args.variants:
+        _fringe(per_heading, gt, cfg.map_resolution_m)
+        _label_weights(Path(args.run) / "validation_predictions.npz")
+    if "mean" in args.variants:
+        mean = 0.5 * (per_heading["gpc_height_robust"] + per_heading["gpc_gestalt_robust"])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # cells with no complete heading
+            worst = np.nanmax(mean, axis=0)  # the map's rule: the worst heading
+        report("mean of robust GPCs", "own", len(ps), worst)
+
+
+def _fringe(per_heading: dict, gt: np.ndarray, resolution_m: float) -> None:
+    """Safe cells by distance to the nearest untraversable one: share with p > 0.5, median p."""
+    from scipy.ndimage import distance_transform_edt
+
+    hazard = np.nan_to_num(gt, nan=0.0) == 1
+    dist = distance_transform_edt(~hazard) * resolution_m
+    r = float(resolution_m)  # next to a hazard (edge or corner), two cells away, further
+    bands = ((0.0, 1.5 * r), (1.5 * r, 2.5 * r), (2.5 * r, np.inf))
+    print("safe cells by distance to the nearest hazard cell: share p > 0.5 / median p")
+    print(f"{'method':20s} " + " ".join(f"{f'{lo:.2g}-{hi:.2g} m':>16s}" for lo, hi in bands)
+          + f" {'hazards: median p':>18s}")
+    for m, P in per_heading.items():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # cells with no complete heading
+            p = np.nanmax(P, axis=0)
+        ok = np.isfinite(p) & np.isfinite(gt)
+        cols = []
+        for lo, hi in bands:
+            sel = ok & (gt == 0) & (dist > lo) & (dist <= hi)
+            cols.append(f"{int(sel.sum()):5d} {np.mean(p[sel] > 0.5):5.3f} "
+                        f"{np.median(p[sel]):4.2f}" if sel.any() else f"{'-':>16s}")
+        print(f"{m:20s} " + " ".join(cols)
+              + f" {np.median(p[ok & (gt == 1)]):18.3f}", flush=True)
+
+
+def _label_weights(path: Path) -> None:
+    """What the labels say of mixing the two robust GPCs: a logistic regression of the
+    demonstration labels on the logits of their pooled out-of-fold predictions; prints the
+    height GPC's share ``w_height / (w_height + w_gestalt)`` of the fitted weights."""
+    from scipy.special import logit
+    from sklearn.linear_model import LogisticRegression
+
+    v = np.load(path)
+    L = np.stack([logit(np.clip(v[f"p_{m}"], 1e-6, 1 - 1e-6))
+                  for m in ("gpc_height_robust", "gpc_gestalt_robust")], axis=1)
+    w = LogisticRegression(C=np.inf, max_iter=1000).fit(L, v["y"]).coef_[0]
+    print(f"labels' logit mix of the robust GPCs (out-of-fold): height share "
+          f"{w[0] / w.sum():.2f} (weights {w[0]:.3f}, {w[1]:.3f})", flush=True)
+    press = v["y"] == 1
+    edges = (0.0, 0.6, 1.0, 1.4, np.inf)
+    cells = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        sel = press & (v["ahead_m"] >= lo) & (v["ahead_m"] < hi)
+        cells.append(f"{lo:g}-{hi:g} m: {v['gt_untraversable'][sel].mean():.2f} of "
+                     f"{int(sel.sum())}" if sel.any() else f"{lo:g}-{hi:g} m: none")
+    print("press poses untraversable by the ground truth, by distance ahead: "
+          + "; ".join(cells), flush=True)
+
+
+def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
+    """Variants 3 and 4: the robust GPCs with another prior mean or label-noise model, the
+    run's fold-median ``theta3, theta4``, all patches (sparse above ``cfg.map_n_inducing``)."""
+    from terragp.gp import GPClassifier, LogMean, berczi_kernel
+    from terragp.terrain.classifiers import OriginScaler, fit_log_mean
+    from terragp.terrain.gestalt import gestalt_features
+    from terragp.terrain.maps import traversability_map
+
+    hh = metrics["heuristic_gestalt"]["hyperparameters_median"]
+    thr = np.array([hh["slope_max_deg"], hh["roughness_max_m"], hh["step_max_m"]])
+    for m in ("gpc_height_robust", "gpc_gestalt_robust"):
+        rep = "height" if m == "gpc_height_robust" else "gestalt"
+        X, y = ps.features(rep), ps.y
+        sc = OriginScaler(per_feature=rep == "gestalt").fit(X)
+        Z = sc.transform(X)
+        hp = metrics[m]["hyperparameters_median"]
+        runs = []
+        if "label_noise" in args.variants:
+            th = fit_log_mean(Z, y)
+            runs += [(f"rho {r0:g}/{r1:g}", LogMean(*th, theta1_bounds="fixed",
+                                                   theta2_bounds="fixed"),
+                      flip_logistic(r0, r1)) for r0, r1 in NOISE_RATES]
+        if "prior_mean" in args.variants and rep == "height":
+            from sklearn.linear_model import LogisticRegression
+
+            s = np.max(gestalt_features(X) / thr, axis=1)
+            u = np.log(np.maximum(s * s, 1e-6))[:, None]
+            lr = LogisticRegression(C=np.inf, max_iter=1000).fit(u, y)
+            th1 = max(float(lr.coef_[0, 0]), 1e-3)
+            th2 = float(np.clip(np.exp(float(lr.intercept_[0]) / th1), 1e-6, 1e6))
+            runs.append(("heur mean", heuristic_log_mean(th1, th2, float(sc.scale_[0]), thr),
+                         flip_logistic(0.05, 0.05)))
+        for name, mean, lik in runs:
+            est = GPClassifier(kernel=berczi_kernel(hp["theta3"], hp["theta4"],
+                                                    theta3_bounds="fixed",
+                                                    theta4_bounds="fixed"),
+                               mean=mean, likelihood=lik, optimizer=None,
+                               random_state=args.seed, n_inducing=cfg.map_n_inducing
+                               if len(y) > (cfg.map_n_inducing or len(y)) else None).fit(Z, y)
+            tmap = traversability_map(None, lambda Xq, e=est, s=sc: e.predict_proba(
+                s.transform(Xq))[:, 1], rep, patches=grid)
+            report(m, name, len(y), tmap.probability)
 
 
 if __name__ == "__main__":
