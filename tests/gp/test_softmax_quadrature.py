@@ -9,7 +9,12 @@ import pytest
 from terragp.errors import InputError
 from terragp.gp import GPClassifier
 from terragp.gp import inference as inf
-from terragp.gp.softmax_quadrature import gauss_hermite_nodes, softmax_expectation
+from terragp.gp.softmax_quadrature import (
+    gauss_hermite_nodes,
+    softmax_expectation,
+    softmax_expectation_one,
+    softmax_expectation_projected,
+)
 
 
 def _latents(C, n, rng, sd_max=4.5):
@@ -89,3 +94,19 @@ def test_classifier_gauss_hermite_method_and_state_round_trip():
     arrays, meta = gh.to_state()
     back = GPClassifier.from_state(arrays, json.loads(json.dumps(meta)))
     np.testing.assert_array_equal(back.predict_proba(Xs), gh.predict_proba(Xs))
+
+
+@pytest.mark.parametrize("C", [2, 3, 4])
+def test_one_latent_equals_the_batched_projection(C):
+    # the streaming classification's one-window rule against the batched one, to rounding;
+    # a singular projected covariance (a certain direction) included
+    mean, cov = _latents(C, 12, np.random.default_rng(C))
+    B, _, _ = gauss_hermite_nodes(C, 1)
+    g = mean @ B
+    S = np.einsum("ci,mcd,dj->mij", B, cov, B)
+    S[0] = np.outer(S[0][0], S[0][0]) / S[0][0, 0]  # rank one
+    n = 20 if C < 4 else 12
+    ref = softmax_expectation_projected(g, S, n)
+    one = np.array([softmax_expectation_one(g[i], S[i], n) for i in range(g.shape[0])])
+    np.testing.assert_allclose(one, ref, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(one.sum(axis=1), 1.0, atol=1e-13)

@@ -55,6 +55,25 @@ def test_fewer_inducing_inputs_keep_the_decisions(tiny_world, tiny_gpc):
     assert fast._projected_cache[2] is first
 
 
+def test_one_window_path_equals_the_batched_path(tiny_world, tiny_gpc):
+    # the streaming pipeline classifies one window at a time (ProjectedLatent.proba_one):
+    # the same probabilities as the batched predictor, to rounding
+    N = tiny_gpc.model_.X_train_.shape[0]
+    fast = _fast(tiny_gpc, max(2, N // 2))
+    F = tiny_world["F"][:30]
+    batch = fast.predict_proba(F)
+    one = np.vstack([fast.predict_proba(F[i:i + 1]) for i in range(F.shape[0])])
+    np.testing.assert_allclose(one, batch, rtol=0, atol=1e-12)
+    latent = fast._projected(fast.model_)
+    X = fast.transform(F)
+    g, S = latent.predict_projected(X[:1])  # the batched predictor's one-window forms
+    g2, S2 = latent.predict_projected(X[:2])
+    np.testing.assert_allclose(g[0], g2[0], atol=1e-12)
+    np.testing.assert_allclose(S[0], S2[0], atol=1e-10)
+    for i in range(5):
+        np.testing.assert_allclose(latent.proba_one(X[i]), latent.proba(X)[i], atol=1e-12)
+
+
 def test_bad_setting_and_model_file_round_trip(tmp_path, tiny_world, tiny_gpc, tiny_models):
     from terragp.motion.model_file import load_motion_model, save_motion_model
 

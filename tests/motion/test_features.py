@@ -35,6 +35,21 @@ def test_fft_features_of_a_sinusoid():
     assert f[0] == pytest.approx(9.81 * 128)
 
 
+def test_one_window_equals_its_row_of_a_batch():
+    # the 1-D path (the streaming pipeline's) against the 2-D one, to the bit
+    rng = np.random.default_rng(3)
+    W = 9.81 + rng.normal(0, 2.0, (5, 128))
+    B = fft_features(W)
+    for i in range(5):
+        assert np.array_equal(fft_features(W[i]), B[i])
+    w = W[0].copy()
+    w[7] = np.inf
+    with pytest.raises(InputError, match="NaN or inf"):
+        fft_features(w)
+    w = np.full(128, 1e307)  # finite samples whose sum overflows: the 2-D path checks them
+    assert np.array_equal(fft_features(w), fft_features(w[None])[0], equal_nan=True)
+
+
 def test_windows_and_speed_threshold():
     n = 128 * 6
     imu = _imu(n, az=9.81 + np.random.default_rng(0).normal(0, 0.1, n))

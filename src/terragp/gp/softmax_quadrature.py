@@ -29,7 +29,7 @@ import numpy as np
 from terragp.errors import InputError
 
 __all__ = ["MAX_NODES", "gauss_hermite_nodes", "softmax_expectation",
-           "softmax_expectation_projected"]
+           "softmax_expectation_one", "softmax_expectation_projected"]
 
 #: Most product nodes one rule may have (n^(C-1)); beyond it use quasi-Monte Carlo.
 MAX_NODES = 100_000
@@ -145,3 +145,36 @@ def softmax_expectation_projected(g: np.ndarray, S: np.ndarray, n_quadrature: in
         f /= f.sum(axis=1, keepdims=True)
         np.matmul(f, W, out=out[i:i + step])
     return out
+
+
+def softmax_expectation_one(g: np.ndarray, S: np.ndarray, n_quadrature: int = 20) -> np.ndarray:
+    """:func:`softmax_expectation_projected` of one latent: ``g`` (C-1,), ``S`` (C-1, C-1)
+    symmetric (its lower triangle is read).
+
+    The same arithmetic without the batch axis (one streaming classification: fewer, smaller
+    array operations); equal to the batched function to rounding
+    (``tests/gp/test_softmax_quadrature.py``).
+
+    Returns
+    -------
+    ndarray (C,)
+        Class probabilities, summing to 1.
+    """
+    B, Zt, W = _rule_t(g.size + 1, int(n_quadrature))
+    lam, U = np.linalg.eigh(S)  # the lower triangle, as the batched path's symmetrised S
+    R = U * np.sqrt(np.maximum(lam, 0.0))  # S = R R^T (a singular S allowed)
+    f = (B @ R) @ Zt  # (C, S): f = B g + B R z (mod 1) at every node, a class per row
+    f += (B @ g)[:, None]
+    f -= f.max(axis=0)  # the softmax of every node, shifted by its largest entry
+    np.exp(f, out=f)
+    f /= f.sum(axis=0)
+    return f @ W
+
+
+@lru_cache(maxsize=16)
+def _rule_t(C: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`gauss_hermite_nodes` (checked) with the nodes transposed, (C-1, n^(C-1))."""
+    B, Z, W = gauss_hermite_nodes(C, n)
+    Zt = np.ascontiguousarray(Z.T)
+    Zt.setflags(write=False)
+    return B, Zt, W

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from terragp._linalg import cholesky, solve_lower, solve_upper, sym_matvec
+from terragp._linalg import cholesky, solve_lower, solve_upper
 
 __all__ = ["ProjectedLatent", "compile_latent"]
 
@@ -66,10 +66,20 @@ class ProjectedLatent:
     se: tuple[np.ndarray, np.ndarray, float] | None = None
 
     def __post_init__(self) -> None:
+        from terragp.gp.means import ZeroMean
+
         # the c * SE prior variance k(x, x) = c, recovered from the first training input's
         # exponent (the same number for every window: computed once)
         self._kss = (float(np.exp(self.se[1][0] + 0.5 * self.se[0][0] @ self.se[0][0]))
                      if self.se is not None else 0.0)
+        # the mean weights in the projected dimensions, a B (N, C-1): g* = k*^T (a B) + m* 1^T B
+        self._aB = np.ascontiguousarray(self.a @ self.B)
+        self._oneB = self.B.sum(axis=0)  # 1^T B = 0 up to rounding
+        self._zero_mean = isinstance(self.mean, ZeroMean)
+        # each symmetric G_p (C-ordered block) as the Fortran-ordered G_p^T = G_p: dsymv reads
+        # its upper triangle (the lower one of the C-ordered block)
+        m = self.idx.size
+        self._Gf = [self.G[p * m:(p + 1) * m].T for p in range(self.G.shape[0] // m)]
 
     def _kernel_rows(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.se is not None:
@@ -90,14 +100,11 @@ class ProjectedLatent:
         Ks, kss = self._kernel_rows(X)  # (N, M), (M,)
         with np.errstate(over="ignore", invalid="ignore"):
             ms = self.mean(X)
-        g = (ms[:, None] + Ks.T @ self.a) @ self.B  # line 4, projected (B^T 1 = 0: m* drops)
+        g = Ks.T @ self._aB  # line 4, projected
+        g += ms[:, None] * self._oneB
         Kz = Ks[self.idx]  # (m, M)
-        if Kz.shape[1] == 1:  # one window (the streaming pipeline): k_Z^T G_p k_Z by dsymv,
-            # which reads one triangle of each symmetric G_p, half of G's memory per window
-            # (G_p = G_p^T: its C-ordered block read as the Fortran-ordered G_p^T)
-            kz = Kz[:, 0]
-            q = np.array([[float(kz @ sym_matvec(self.G[p * m:(p + 1) * m].T, kz))
-                           for p in range(self.G.shape[0] // m)]])
+        if Kz.shape[1] == 1:  # one window: k_Z^T G_p k_Z by dsymv (half of G read)
+            q = np.array([self._quadratic_forms(Kz[:, 0])])
         else:
             q = np.einsum("pim,im->mp", (self.G @ Kz).reshape(-1, m, Kz.shape[1]), Kz)
         S = np.empty((X.shape[0], k, k))
@@ -109,13 +116,56 @@ class ProjectedLatent:
         S[:, np.arange(k), np.arange(k)] += kss[:, None]  # B^T (k** I) B = k** I
         return g, S
 
+    def _quadratic_forms(self, kz: np.ndarray) -> list[float]:
+        """``k_Z^T G_p k_Z`` of one window for every pair ``p``: one ``dsymv`` each, which
+        reads one triangle of the symmetric ``G_p``, half of ``G``'s memory per window."""
+        from scipy.linalg.blas import dsymv
+
+        return [float(kz @ dsymv(1.0, Gf, kz, lower=0)) for Gf in self._Gf]
+
     def proba(self, X: np.ndarray, n_quadrature: int = 20) -> np.ndarray:
         """Class probabilities (M, C): :func:`terragp.gp.softmax_quadrature.
         softmax_expectation_projected` of :meth:`predict_projected`."""
         from terragp.gp.softmax_quadrature import softmax_expectation_projected
 
+        if X.shape[0] == 1 and self.se is not None:
+            return self.proba_one(X[0], n_quadrature)[None, :]
         g, S = self.predict_projected(X)
         return softmax_expectation_projected(g, S, n_quadrature)
+
+    def proba_one(self, x: np.ndarray, n_quadrature: int = 20) -> np.ndarray:
+        """:meth:`proba` of one (standardised) window ``x`` (D,), a ``c * SE`` kernel: the
+        same arithmetic on vectors (the streaming pipeline's classification; equal to the
+        batched path to rounding, ``tests/motion/test_fast_classifier.py``).
+
+        Returns
+        -------
+        ndarray (C,)
+        """
+        from terragp.gp.softmax_quadrature import softmax_expectation_one
+
+        if self.se is None:
+            return self.proba(x[None, :], n_quadrature)[0]
+        Xt, z2, ls = self.se
+        u = x / ls
+        ks = Xt @ u  # the kernel row (N,): log c - |x_n - x|^2 / (2 l^2), then its exp
+        ks += z2
+        ks -= 0.5 * float(u @ u)
+        np.exp(ks, out=ks)
+        g = ks @ self._aB  # RW Alg. 3.4 line 4, projected
+        if not self._zero_mean:
+            with np.errstate(over="ignore", invalid="ignore"):
+                g += float(self.mean(x[None, :])[0]) * self._oneB
+        q = self._quadratic_forms(ks.take(self.idx))
+        k = g.size
+        S = np.empty((k, k))  # B^T Sigma* B = k** I - k_Z^T G_p k_Z
+        p = 0
+        for i in range(k):
+            for j in range(i, k):
+                S[i, j] = S[j, i] = -q[p]
+                p += 1
+            S[i, i] += self._kss
+        return softmax_expectation_one(g, S, n_quadrature)
 
 
 def _se_parts(kernel: Any, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:

@@ -14,6 +14,7 @@ rate measured from the data (:func:`measured_rate_hz`; 128 samples are 1.28 s at
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +68,9 @@ def fft_features(windows: np.ndarray, n_features: int = N_FEATURES) -> np.ndarra
     """
     w = np.asarray(windows, dtype=float)
     single = w.ndim == 1
+    if single and w.size >= 2 * n_features and math.isfinite(float(w.sum())):
+        # one finite window (the streaming pipeline): the same transform without a 2-D view
+        return np.abs(np.fft.rfft(w))[:n_features]  # seed 001, eq. (11)
     w2 = np.atleast_2d(w)
     if w2.ndim != 2 or w2.shape[1] < 2 * n_features:
         raise InputError(
