@@ -119,6 +119,15 @@ def test_range_check_of_one_step_equals_the_array_check(tiny_models):
     assert mix.range_.commands_outside is not None
     cmd = np.array([5.0, 5.0, 5.0, 5.0])
     assert mix.range_.commands_outside(cmd) is True
+    # the bounds are computed once, again for a new range or margin (a refit)
+    from terragp.motion.velocity import _RangeCheck
+
+    rc = _RangeCheck(np.zeros(6), np.ones(6))
+    assert not rc.commands_outside(np.array([1.02, 0.5, 0.5, 0.5]))
+    rc.margin = 0.01
+    assert rc.commands_outside(np.array([1.02, 0.5, 0.5, 0.5]))
+    rc.hi = np.full(6, 2.0)
+    assert not rc.commands_outside(np.array([1.02, 0.5, 0.5, 0.5]))
 
 
 def test_trusted_state_still_rejects_non_finite_arrays():
@@ -146,6 +155,7 @@ class _RecordingClassifier:
         return bayes.BeliefState(np.asarray(proba), state.belief)
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 def test_imu_windows_do_not_depend_on_the_batching(tiny_models):
     # the same IMU stream with gaps and NaNs, fed in one batch, sample by sample and in
     # random batches, classifies the same windows at the same stamps
@@ -154,6 +164,7 @@ def test_imu_windows_do_not_depend_on_the_batching(tiny_models):
     t = np.cumsum(rng.choice([10_000_000] * 300 + [40_000_000], n)).astype(np.int64)
     az = rng.normal(9.81, 0.5, n)
     az[rng.choice(n, 4, replace=False)] = np.nan
+    az[[700, 705]] = 1.7e308  # finite samples whose batch sum overflows: checked one by one
     runs = []
     for cuts in ([0, n], list(range(n + 1)), [0, *np.sort(rng.choice(n, 60)), n]):
         clf = _RecordingClassifier()

@@ -405,22 +405,21 @@ class DynamicPredictor:
         n = t.size
         d = t[1:] - t[:-1]
         first = int(t[0]) - prev if prev is not None else 1
-        if first <= 0 or (n > 1 and bool((d <= 0).any())):  # ndarray methods: no dispatch
+        d_min, d_max = (int(d.min()), int(d.max())) if n > 1 else (1, 0)
+        if first <= 0 or d_min <= 0:
             raise InputError("IMU timestamps went backwards or repeated; feed samples in time "
                              "order")
         # split at gaps and NaNs: a window never spans either
         gap = 1.5 * self.period_ns
-        gaps = d > gap
-        finite = np.isfinite(a)
-        if (prev is not None and first > gap) or bool(gaps.any()) or not bool(finite.all()):
-            breaks = np.concatenate([[prev is not None and first > gap], gaps])
-            nan = ~finite
+        lead_gap = prev is not None and first > gap
+        breaks = nan = d  # the usual batch (no gap, a finite sum): never read, no stops
+        stops: list[int] = []
+        if lead_gap or d_max > gap or not math.isfinite(float(a.sum())):
+            breaks = np.concatenate([[lead_gap], d > gap])
+            nan = ~np.isfinite(a)
             stops = np.flatnonzero(breaks | nan).tolist()  # the samples that end a run
             self.n_gaps += int(np.sum(breaks))
             self.n_nan += int(np.sum(nan))
-        else:  # the usual batch: one run of good samples
-            breaks = nan = gaps  # never read: no sample is a stop
-            stops = []
         stops.append(n)
         s = 0  # stops[s]: the first stop at or after i
         i = 0

@@ -85,6 +85,9 @@ class _RangeCheck:
     hi: np.ndarray
     margin: float = 0.05
     warned: bool = field(default=False)
+    # commands_outside's bounds with the lo, hi and margin they were computed from
+    _bounds: tuple[np.ndarray, np.ndarray, float, list[tuple[float, float]]] | None = field(
+        default=None, init=False, repr=False, compare=False)
 
     def check(self, X: np.ndarray, name: str, warn: bool = True) -> bool:
         span = self.hi - self.lo
@@ -105,12 +108,16 @@ class _RangeCheck:
 
     def commands_outside(self, cmd: np.ndarray) -> bool:
         """What :meth:`check` says (without a warning) for one step's commands ``[l_{t-1},
-        l_t, r_{t-1}, r_t]`` (4,): the same bounds in Python floats (the streaming pipeline
-        checks every command step)."""
-        m = self.margin
-        return any(c < lo - m * (hi - lo) or c > hi + m * (hi - lo)
-                   for c, lo, hi in zip(cmd.tolist(), self.lo[:4].tolist(),
-                                        self.hi[:4].tolist(), strict=True))
+        l_t, r_{t-1}, r_t]`` (4,): the same bounds in Python floats, computed once for these
+        ``lo``, ``hi`` and ``margin`` (the streaming pipeline checks every command step)."""
+        b = self._bounds
+        if b is None or b[0] is not self.lo or b[1] is not self.hi or b[2] != self.margin:
+            m = self.margin
+            b = (self.lo, self.hi, m, [(lo - m * (hi - lo), hi + m * (hi - lo)) for lo, hi
+                                       in zip(self.lo[:4].tolist(), self.hi[:4].tolist(),
+                                              strict=True)])
+            self._bounds = b
+        return any(c < lo or c > hi for c, (lo, hi) in zip(cmd.tolist(), b[3], strict=True))
 
 
 #: Hyperparameter boxes in standardised units (inputs and targets have unit spread): length
