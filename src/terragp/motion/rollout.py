@@ -174,6 +174,32 @@ class _Fused:
         self.other = [(g, t) for g, (terms, _) in enumerate(groups) for t in terms
                       if not isinstance(t, _SETerm)]
         self.noise = np.concatenate([np.asarray(nv, dtype=float) for _, nv in groups])
+        self._noise = self.noise.tolist()
+        # predict_one_model applies: one model of c * SE terms only
+        self.one_model = G == 1 and bool(se) and not self.other
+
+    def predict_one_model(self, cmd: np.ndarray, vel: np.ndarray
+                          ) -> tuple[np.ndarray, float, float]:
+        """:meth:`predict` of one model (``G = 1``, ``c * SE`` terms only) at the inputs
+        ``[cmd, vel_p]`` of the rows ``vel`` (P, 2) -- the command step's 11 sigma states,
+        which share the commands ``cmd`` (4,) -- with the variances at the first row as
+        Python floats ``(var_v, var_omega)``: the same arithmetic, fewer array operations.
+        """
+        phi = np.empty((vel.shape[0], 13))
+        phi[:, :4] = cmd - self.shift[:4]
+        np.subtract(vel, self.shift[4:], out=phi[:, 4:6])
+        np.multiply(phi[:, :6], phi[:, :6], out=phi[:, 6:12])
+        phi[:, 12] = 1.0
+        D = phi @ self.W
+        np.exp(D, out=D)
+        mean = D @ self.Wm
+        mean += self.const
+        k0 = D[0]
+        v = [0.0, 0.0]
+        for c0, c1, col, t in self.se:
+            v[col] += t.var_one(k0[c0:c1])
+        n_v, n_w = self._noise
+        return mean, v[0] + n_v, v[1] + n_w
 
     def predict(self, U: np.ndarray, n_var: int) -> tuple[np.ndarray, np.ndarray]:
         """Means (P, 2 G) at every row of ``U`` (P, 6) and predictive variances (n_var, 2 G)
@@ -452,15 +478,28 @@ def ukf_step(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: np.ndarray 
 #: ``ukf_step_single``: the 15 sigma points' rows among the 11 distinct states (mean, mean +
 #: columns, mean - columns; the four noise points repeat the mean)
 _ORDER = np.array([0, 1, 2, 3, 4, 5, 0, 0, 6, 7, 8, 9, 10, 0, 0])
+#: the 11 distinct states among the 15 sigma points (the mean first: the GP inputs)
+_DISTINCT = np.array([0, 1, 2, 3, 4, 5, 8, 9, 10, 11, 12])
+#: ``_SIGMA @ S^T`` (15, 5): the sigma points' offsets from the mean in ukf.sigma_points'
+#: order -- 0, + the columns of S, 0, 0 (the noise points), - the columns, 0, 0; exactly the
+#: entries of +-S (products by +-1 and sums with zeros are exact)
+_SIGMA = np.zeros((15, _N_STATE))
+_SIGMA[1:6] = np.eye(_N_STATE)
+_SIGMA[8:13] = -np.eye(_N_STATE)
+_SQ_F = float(_SQ)
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
 
 
 def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: float,
                     model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`ukf_step` of one belief (``B = 1``), the streaming pipeline's command step.
 
-    The same arithmetic as :func:`ukf_step` without the batch axis: the 5 x 5 factor by one
-    LAPACK call (the UKF's jitter schedule only when it fails), the 11 distinct states and the
-    15 sigma points gathered by index, scalars as Python floats.
+    The same arithmetic as :func:`ukf_step` without the batch axis and with fewer array
+    operations: the 5 x 5 factor by one LAPACK call (the UKF's jitter schedule only when it
+    fails), the 15 sigma states by one product, transformed in place (kinematics, then the
+    deviations from the unscented mean), one model's GP terms by
+    :meth:`_Fused.predict_one_model`, scalars as Python floats.
 
     Parameters
     ----------
@@ -483,45 +522,46 @@ def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: floa
     S = small_cholesky(A)  # eq. (3.164), the state block
     if S is None:
         S = ukf._chol(A)
-    St = S.T  # rows: columns of S
-    Xs = np.empty((11, _N_STATE))  # the mean, mean + columns, mean - columns
-    Xs[0] = mean
-    np.add(mean, St, out=Xs[1:6])
-    np.subtract(mean, St, out=Xs[6:11])
-    U = np.empty((11, 6))  # eq. (10) inputs, the mean first (its variance is needed)
-    U[:, :4] = cmd
-    U[:, 4:] = Xs[:, 3:5]
-    mu_all, var = c.predict(U, 1)
-    var = var[0]
-    sd_v = _SQ * math.sqrt(max(var[0], 1e-12))
-    sd_w = _SQ * math.sqrt(max(var[1], 1e-12))
-    # velocities and states of the 15 sigma points in ukf.sigma_points' order
+    Y = _SIGMA @ S.T  # the 15 sigma states (ukf.sigma_points' order), transformed below
+    Y += mean
+    vel = Y[_DISTINCT, 3:5]  # eq. (10): the 11 distinct states' v_prev, omega_prev
+    f = c._fused
+    if f is not None and c.mixture is None and f.one_model:
+        mu_all, v_var, w_var = f.predict_one_model(cmd, vel)
+    else:
+        U = np.empty((11, 6))  # eq. (10) inputs, the mean first (its variance is needed)
+        U[:, :4] = cmd
+        U[:, 4:] = vel
+        mu_all, var2 = c.predict(U, 1)
+        v_var, w_var = var2[0].tolist()
+    sd_v = _SQ_F * math.sqrt(max(v_var, 1e-12))
+    sd_w = _SQ_F * math.sqrt(max(w_var, 1e-12))
+    # velocities of the 15 sigma points (the noise points: the mean's, +- the GP's sd)
     vw = mu_all.take(_ORDER, axis=0)
     vw[6, 0] += sd_v
     vw[7, 1] += sd_w
     vw[13, 0] -= sd_v
     vw[14, 1] -= sd_w
-    X = Xs.take(_ORDER, axis=0)
-    # the unicycle kinematics of the step (pipeline._propagate), every sigma point
-    th = X[:, 2]
+    # the unicycle kinematics of the step (pipeline._propagate), every sigma point, in place
+    th = Y[:, 2]
     dth = vw[:, 1] * dt
     mid = th + 0.5 * dth
+    th += dth
     vdt = vw[:, 0] * dt
-    Y = np.empty((15, _N_STATE))
-    np.add(X[:, 0], vdt * np.cos(mid), out=Y[:, 0])
-    np.add(X[:, 1], vdt * np.sin(mid), out=Y[:, 1])
-    np.add(th, dth, out=Y[:, 2])
+    Y[:, 0] += vdt * np.cos(mid)
+    Y[:, 1] += vdt * np.sin(mid)
     Y[:, 3:5] = vw
     mu = _WM @ Y
-    ang = Y[:, 2]
-    mu[2] = math.atan2(_WM @ np.sin(ang), _WM @ np.cos(ang))  # circular mean
-    d = Y - mu
-    d[:, 2] = wrap_angle(d[:, 2])
-    P = (d.T * _WC) @ d
-    mu[2] = wrap_angle(mu[2])
+    mu[2] = math.atan2(_WM @ np.sin(th), _WM @ np.cos(th))  # circular mean
+    Y -= mu  # the deviations, the angle's wrapped in place (wrap_angle)
+    th += _PI
+    np.remainder(th, _TWO_PI, out=th)
+    th -= _PI
+    P = (Y.T * _WC) @ Y
+    mu[2] = (float(mu[2]) + _PI) % _TWO_PI - _PI  # wrap_angle of one float
     P += P.T
     P *= 0.5
-    return mu, P, mu_all[0], var
+    return mu, P, mu_all[0], np.array([v_var, w_var])
 
 
 @dataclass(frozen=True)
