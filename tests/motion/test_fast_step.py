@@ -79,6 +79,24 @@ def test_single_step_factor_fallback_matches_batched(sparse_models):
         np.testing.assert_allclose(a, b[0], rtol=1e-10, atol=1e-14)
 
 
+@pytest.mark.parametrize("which", ["exact", "sparse"])
+def test_one_model_prediction_equals_the_general_one(tiny_models, sparse_models, which):
+    # the command step's path for one model of c * SE terms (_Fused.predict_one_model)
+    # against _Fused.predict: the same numbers
+    f = _compiled(_model(which, tiny_models, sparse_models))._fused
+    assert f.one_model
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        cmd = rng.uniform(0, 1.2, 4)
+        vel = np.column_stack([rng.uniform(0, 1.2, 11), rng.normal(0, 0.3, 11)])
+        mean, v_var, w_var = f.predict_one_model(cmd, vel)
+        ref_mean, ref_var = f.predict(np.column_stack([np.tile(cmd, (11, 1)), vel]), 1)
+        np.testing.assert_allclose(mean, ref_mean, rtol=1e-15, atol=0)
+        np.testing.assert_allclose([v_var, w_var], ref_var[0], rtol=1e-15, atol=0)
+    mix = _compiled(_model("mixture", tiny_models, sparse_models))
+    assert not mix._fused.one_model
+
+
 def test_compiled_mixture_equals_the_models_own_prediction(sparse_models):
     mix = MixtureVelocityModel(sparse_models, sorted(sparse_models), np.array([0.2, 0.3, 0.5]))
     rng = np.random.default_rng(2)
