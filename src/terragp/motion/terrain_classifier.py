@@ -307,9 +307,9 @@ class TerrainClassifier:
         output with the temperature learned on the cross validation (``temperature_``;
         :func:`terragp.filters.bayes.calibrate`). The argmax is the raw model's."""
         P = np.asarray(self._proba(self.model_, self.transform(features)), dtype=float)
-        P = np.clip(P, 0.0, None)
-        P = P / P.sum(axis=1, keepdims=True)
-        if self.temperature_ == 1.0 and not np.any(self.bias_):
+        P = np.maximum(P, 0.0)  # (np.clip's numbers, NaN kept)
+        P /= P.sum(axis=1, keepdims=True)
+        if self.temperature_ == 1.0 and not self.bias_.any():
             return P
         return bayes.calibrate(P, self.temperature_, self.bias_)
 
