@@ -193,3 +193,24 @@ def test_predict_force_overwrites_deterministically(bag_pipeline):
     rc, _, err = _run([*bag_pipeline["pred_argv"], "--force"])
     assert rc == 0, err
     assert csv_path.read_bytes() == before
+
+
+def test_train_with_the_fast_classifier_predictor(bag_pipeline, tmp_path):
+    # --cov-inducing m: the classifier's fast predictor, recorded in the model file and used
+    # when it is loaded (the same fitted classifier as without the flag: the fit is exact)
+    from terragp.motion.classifier_fast import ProjectedLatent
+    from terragp.motion.model_file import load_motion_model
+
+    train_bags = [x for a in bag_pipeline["bag_args"] for x in ("--bag", a)]
+    out = tmp_path / "fast.npz"
+    rc, text, err = _run(["motion", "train", *train_bags, "--out", str(out), "--seed", "0",
+                          "--cov-inducing", "25", "--json"])
+    assert rc == 0, err
+    assert _summary(text)["model"] == str(out)
+    clf = load_motion_model(out).classifier
+    assert clf.cov_inducing == 25
+    assert isinstance(clf._projected(clf.model_), ProjectedLatent)
+    exact = load_motion_model(bag_pipeline["dir"] / "motion.npz").classifier
+    assert exact.cov_inducing is None and exact._projected(exact.model_) is None
+    F = np.abs(np.random.default_rng(0).normal(0.0, 3.0, (4, exact.mu_.size)))
+    np.testing.assert_allclose(clf.predict_proba(F).sum(axis=1), 1.0)

@@ -224,6 +224,10 @@ def test_bad_arguments_give_clear_errors(tmp_path, simulated):
     one = [(sim["train"]["grass"], "grass")]
     with pytest.raises(InputError, match="at least two terrains"):
         train_motion_from_bags(one, tmp_path / "m.npz", **SMALL)
+    for bad in (0, 2.5, True):  # refused before a bag is read
+        with pytest.raises(InputError, match="cov_inducing must be None or an integer"):
+            train_motion_from_bags(simulated["pairs"], tmp_path / "m.npz", cov_inducing=bad,
+                                   **SMALL)
     with pytest.raises(InputError, match="unknown terrain 'snow'.*asphalt"):
         predict_motion_from_bag(sim["test"], d / "motion.npz", tmp_path / "p",
                                 initial_terrain="snow")

@@ -187,7 +187,8 @@ def _train(args: argparse.Namespace) -> int:
     pairs = [parse_bag_terrain(s) for s in args.bag]
     result = train_motion_from_bags(pairs, args.out, config=config_from_args(args),
                                     random_state=args.seed, force=args.force,
-                                    n_inducing=args.n_inducing)
+                                    n_inducing=args.n_inducing,
+                                    cov_inducing=args.cov_inducing)
     emit(args, result, f"wrote the motion model {result['model']}",
          [(label(k), v) for k, v in result.items()
           if k not in ("model", "bags", "training_data_sha256")])
@@ -311,6 +312,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--n-inducing", type=int_in(1, 20_000), default=None, metavar="M",
                    help="sparse GP velocity models with M inducing inputs (VFE; a streaming "
                    "step costs O(M) per GP instead of O(cases); default: exact GPs)")
+    t.add_argument("--cov-inducing", type=int_in(1, 20_000), default=None, metavar="m",
+                   help="the terrain classifier's fast predictor: the exact posterior and mean, "
+                   "its predictive covariance projected on m inducing windows, Gauss-Hermite "
+                   "probabilities (at most the training windows; saved in the model file; "
+                   "default: the exact predictor)")
     add_seed_argument(t, "the subsamples and the fits")
     t.add_argument("--force", action="store_true", help="overwrite MODEL")
     add_output_arguments(t)

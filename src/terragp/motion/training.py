@@ -81,7 +81,8 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
                            random_state: RNGLike = 0, force: bool = False, n_max: int = 1500,
                            n_hyper: int = 200, n_classifier: int = 1500, cv_folds: int = 3,
                            tau_mps: float = DEFAULT_TAU_MPS,
-                           n_inducing: int | None = None) -> dict:
+                           n_inducing: int | None = None,
+                           cov_inducing: int | None = None) -> dict:
     """Train per-terrain velocity models and the terrain classifier on labelled drive bags.
 
     Each bag is one drive on one terrain (``motion train --bag BAG:TERRAIN``; several bags may
@@ -120,6 +121,11 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
     n_inducing : int, optional
         Sparse velocity GPs with this many inducing inputs (saved in the model file; a
         streaming step then costs O(n_inducing) per GP mean instead of O(n_max)); None: exact.
+    cov_inducing : int, optional
+        The terrain classifier's fast predictor (:class:`~terragp.motion.terrain_classifier.
+        GPTerrainClassifier` ``cov_inducing``: its predictive covariance projected on this many
+        inducing windows, at most the training windows; used by the cross-validation too and
+        saved in the model file); None: the exact predictor.
 
     Returns
     -------
@@ -150,6 +156,11 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
     from terragp.motion.velocity import fit_terrain_models
 
     cfg = as_config(config)
+    if cov_inducing is not None and (isinstance(cov_inducing, bool)
+                                     or not isinstance(cov_inducing, (int, np.integer))
+                                     or cov_inducing < 1):
+        raise InputError(f"cov_inducing must be None or an integer of at least 1, got "
+                         f"{cov_inducing!r}")
     pairs = [(str(b), _check_terrain_name(t, f"bag {b}")) for b, t in bags_with_terrain]
     terrains = sorted({t for _, t in pairs})
     if len(terrains) < 2:
@@ -208,7 +219,8 @@ def train_motion_from_bags(bags_with_terrain: Sequence[tuple[str | Path, str]],
             times["fit_velocity_s"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             gpc = GPTerrainClassifier(n_max=n_classifier, n_hyper=n_hyper, cv_folds=cv_folds,
-                                      random_state=seed + 1).fit(Fa, La, groups=Ga)
+                                      random_state=seed + 1,
+                                      cov_inducing=cov_inducing).fit(Fa, La, groups=Ga)
             times["fit_classifier_s"] = time.perf_counter() - t0
 
         Xall = np.vstack([per_terrain[t][0] for t in terrains])
