@@ -178,6 +178,17 @@ class _Fused:
         # predict_one_model applies: one model of c * SE terms only
         self.one_model = G == 1 and bool(se) and not self.other
 
+    def _kernel_rows(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Kernel values (P, M) and means (P, 2 G) from the features ``phi`` (P, 13) whose
+        first six columns hold ``y = u - shift`` (``y^2`` and ``1`` are filled in here)."""
+        np.multiply(phi[:, :6], phi[:, :6], out=phi[:, 6:12])
+        phi[:, 12] = 1.0
+        D = phi @ self.W
+        np.exp(D, out=D)
+        mean = D @ self.Wm
+        mean += self.const
+        return D, mean
+
     def predict_one_model(self, cmd: np.ndarray, vel: np.ndarray
                           ) -> tuple[np.ndarray, float, float]:
         """:meth:`predict` of one model (``G = 1``, ``c * SE`` terms only) at the inputs
@@ -188,12 +199,7 @@ class _Fused:
         phi = np.empty((vel.shape[0], 13))
         phi[:, :4] = cmd - self.shift[:4]
         np.subtract(vel, self.shift[4:], out=phi[:, 4:6])
-        np.multiply(phi[:, :6], phi[:, :6], out=phi[:, 6:12])
-        phi[:, 12] = 1.0
-        D = phi @ self.W
-        np.exp(D, out=D)
-        mean = D @ self.Wm
-        mean += self.const
+        D, mean = self._kernel_rows(phi)
         k0 = D[0]
         v = [0.0, 0.0]
         for c0, c1, col, t in self.se:
@@ -209,12 +215,7 @@ class _Fused:
         if self.se:
             phi = np.empty((P, 13))
             np.subtract(U, self.shift, out=phi[:, :6])
-            np.multiply(phi[:, :6], phi[:, :6], out=phi[:, 6:12])
-            phi[:, 12] = 1.0
-            D = phi @ self.W
-            np.exp(D, out=D)
-            mean = D @ self.Wm
-            mean += self.const
+            D, mean = self._kernel_rows(phi)
             if n_var == 1:  # the streaming step: one row, its scalars as Python floats
                 k0 = D[0]
                 for c0, c1, col, t in self.se:
