@@ -79,6 +79,24 @@ def test_single_step_factor_fallback_matches_batched(sparse_models):
         np.testing.assert_allclose(a, b[0], rtol=1e-10, atol=1e-14)
 
 
+@pytest.mark.parametrize("which", ["exact", "sparse"])
+def test_one_model_prediction_equals_the_general_one(tiny_models, sparse_models, which):
+    # the command step's path for one model of c * SE terms (_Fused.predict_one_model)
+    # against _Fused.predict: the same numbers
+    f = _compiled(_model(which, tiny_models, sparse_models))._fused
+    assert f.one_model
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        cmd = rng.uniform(0, 1.2, 4)
+        vel = np.column_stack([rng.uniform(0, 1.2, 11), rng.normal(0, 0.3, 11)])
+        mean, v_var, w_var = f.predict_one_model(cmd, vel)
+        ref_mean, ref_var = f.predict(np.column_stack([np.tile(cmd, (11, 1)), vel]), 1)
+        np.testing.assert_allclose(mean, ref_mean, rtol=1e-15, atol=0)
+        np.testing.assert_allclose([v_var, w_var], ref_var[0], rtol=1e-15, atol=0)
+    mix = _compiled(_model("mixture", tiny_models, sparse_models))
+    assert not mix._fused.one_model
+
+
 def test_compiled_mixture_equals_the_models_own_prediction(sparse_models):
     mix = MixtureVelocityModel(sparse_models, sorted(sparse_models), np.array([0.2, 0.3, 0.5]))
     rng = np.random.default_rng(2)
@@ -119,6 +137,15 @@ def test_range_check_of_one_step_equals_the_array_check(tiny_models):
     assert mix.range_.commands_outside is not None
     cmd = np.array([5.0, 5.0, 5.0, 5.0])
     assert mix.range_.commands_outside(cmd) is True
+    # the bounds are computed once, again for a new range or margin (a refit)
+    from terragp.motion.velocity import _RangeCheck
+
+    rc = _RangeCheck(np.zeros(6), np.ones(6))
+    assert not rc.commands_outside(np.array([1.02, 0.5, 0.5, 0.5]))
+    rc.margin = 0.01
+    assert rc.commands_outside(np.array([1.02, 0.5, 0.5, 0.5]))
+    rc.hi = np.full(6, 2.0)
+    assert not rc.commands_outside(np.array([1.02, 0.5, 0.5, 0.5]))
 
 
 def test_trusted_state_still_rejects_non_finite_arrays():
@@ -146,6 +173,7 @@ class _RecordingClassifier:
         return bayes.BeliefState(np.asarray(proba), state.belief)
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 def test_imu_windows_do_not_depend_on_the_batching(tiny_models):
     # the same IMU stream with gaps and NaNs, fed in one batch, sample by sample and in
     # random batches, classifies the same windows at the same stamps
@@ -154,6 +182,7 @@ def test_imu_windows_do_not_depend_on_the_batching(tiny_models):
     t = np.cumsum(rng.choice([10_000_000] * 300 + [40_000_000], n)).astype(np.int64)
     az = rng.normal(9.81, 0.5, n)
     az[rng.choice(n, 4, replace=False)] = np.nan
+    az[[700, 705]] = 1.7e308  # finite samples whose batch sum overflows: checked one by one
     runs = []
     for cuts in ([0, n], list(range(n + 1)), [0, *np.sort(rng.choice(n, 60)), n]):
         clf = _RecordingClassifier()
