@@ -158,12 +158,23 @@ def test_state_round_trip_keeps_a_likelihood_object(lik, n_inducing):
     np.testing.assert_allclose(back.predict_proba(X), est.predict_proba(X), rtol=1e-10)
 
 
-def test_a_likelihood_without_a_string_form_is_refused_at_save():
-    class Mine(Logistic):
-        name = "mine"
+class _Renamed(Logistic):
+    name = "mine"
 
+
+class _SameName(Logistic):  # keeps the name "logistic", changes nothing else: still not ours
+    pass
+
+
+class _RobustVariant(RobustLogistic):  # a subclass with its own maths, as a user might write
+    def derivatives(self, y, f):
+        return super().derivatives(y, 2.0 * f)
+
+
+@pytest.mark.parametrize("make", [_Renamed, _SameName, lambda: _RobustVariant(0.2)])
+def test_a_likelihood_without_a_string_form_is_refused_at_save(make):
     X, y = _problem()
-    est = GPClassifier(kernel=ConstantKernel(4.0) * SquaredExponential(1.0), likelihood=Mine(),
+    est = GPClassifier(kernel=ConstantKernel(4.0) * SquaredExponential(1.0), likelihood=make(),
                        optimizer=None).fit(X, (y > 0).astype(int))
     with pytest.raises(ValueError, match="cannot save .* likelihood"):
         estimator_to_state(est)

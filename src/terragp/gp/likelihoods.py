@@ -43,8 +43,18 @@ class Likelihood:
 
     def spec(self) -> str | None:
         """The string :func:`get_likelihood` resolves back to this likelihood, or None when
-        there is none (a user's own subclass): what a model file stores."""
-        return self.name if self.name in ("logistic", "probit") else None
+        there is none (a user's own class, a subclass of ours included): what a model file
+        stores. Checked by resolving it: the string must give this class with these
+        parameters back."""
+        try:
+            back = get_likelihood(self._spec_string())
+        except ValueError:
+            return None
+        same = type(back) is type(self) and vars(back) == vars(self)
+        return self._spec_string() if same else None
+
+    def _spec_string(self) -> str:
+        return self.name
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
@@ -191,7 +201,7 @@ class RobustLogistic(Likelihood):
             raise ValueError(f"epsilon={epsilon} must be in (0, 1)")
         self.epsilon = epsilon
 
-    def spec(self) -> str:
+    def _spec_string(self) -> str:
         return f"robust_logistic:{self.epsilon:.17g}"
 
     def derivatives(self, y, f):
