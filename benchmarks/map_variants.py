@@ -252,13 +252,8 @@ def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
                                                    theta2_bounds="fixed"),
                       flip_logistic(r0, r1)) for r0, r1 in NOISE_RATES]
         if "prior_mean" in args.variants and rep == "height":
-            from sklearn.linear_model import LogisticRegression
-
             s = np.max(gestalt_features(X) / thr, axis=1)
-            u = np.log(np.maximum(s * s, 1e-6))[:, None]
-            lr = LogisticRegression(C=np.inf, max_iter=1000).fit(u, y)
-            th1 = max(float(lr.coef_[0, 0]), 1e-3)
-            th2 = float(np.clip(np.exp(float(lr.intercept_[0]) / th1), 1e-6, 1e6))
+            th1, th2 = fit_log_mean(Z, y, sq_norm=s * s)
             runs.append(("heur mean", heuristic_log_mean(th1, th2, float(sc.scale_[0]), thr),
                          flip_logistic(0.05, 0.05)))
         for name, mean, lik in runs:

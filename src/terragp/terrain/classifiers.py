@@ -199,7 +199,8 @@ def with_inducing(method: str, params: dict, n_fit: int, n_inducing: int | None)
     return params
 
 
-def fit_log_mean(Z: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+def fit_log_mean(Z: np.ndarray, y: np.ndarray, sq_norm: np.ndarray | None = None
+                 ) -> tuple[float, float]:
     """``theta1, theta2`` of the log mean fitted to the labels: the ``*_robust`` methods' prior.
 
     The seed-000 mean ``m(x) = theta1 log(theta2 ||x||^2) = theta1 log ||x||^2 + theta1 log
@@ -216,6 +217,9 @@ def fit_log_mean(Z: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     Z : ndarray of shape (N, D)
         Origin-scaled inputs (:class:`OriginScaler`).
     y : ndarray of shape (N,) of {0, 1}
+    sq_norm : ndarray of shape (N,), optional
+        The squared "norm" the mean is taken over, when not ``||z||^2`` (an experiment's
+        mean over another score of the patch); ``Z`` is then not read.
 
     Returns
     -------
@@ -223,7 +227,8 @@ def fit_log_mean(Z: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """
     from sklearn.linear_model import LogisticRegression
 
-    u = np.log(np.maximum(np.einsum("ij,ij->i", Z, Z), 1e-6))[:, None]
+    sq = np.einsum("ij,ij->i", Z, Z) if sq_norm is None else np.asarray(sq_norm, dtype=float)
+    u = np.log(np.maximum(sq, 1e-6))[:, None]
     lr = LogisticRegression(C=np.inf, max_iter=1000).fit(u, np.asarray(y).astype(np.int64))
     th1 = max(float(lr.coef_[0, 0]), 1e-3)
     th2 = float(np.clip(np.exp(float(lr.intercept_[0]) / th1), 1e-6, 1e6))
