@@ -29,6 +29,11 @@ difference of the predicted positions, and the MSDE_10 (seed 001's mean segment 
 error, segments of 10 positions) of both against the simulated ground truth, with their
 relative difference. ``--seeds S1 S2 ...`` repeats all of it for several simulator seeds
 (training and test drives) and adds the mean and standard deviation over the seeds.
+
+With numba installed (the ``[fast]`` extra) the command steps of a sparse model run compiled
+(:mod:`terragp.motion._jit_step`; ``step_backend`` in the output says which ran).
+``--compare-step`` then also replays the same models with the numpy step (``TERRAGP_JIT=0``),
+interleaved, and prints its real-time factor, the ratio and the largest position difference.
 """
 
 from __future__ import annotations
@@ -62,6 +67,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cov-inducing", type=int, default=None,
                     help="the terrain classifier's fast predictor with this many inducing "
                          "inputs (default exact)")
+    ap.add_argument("--compare-step", action="store_true",
+                    help="also replay the same models with the numpy command step "
+                         "(TERRAGP_JIT=0), interleaved, when the compiled one ([fast]) is used")
     ap.add_argument("--vs-exact", action="store_true",
                     help="also replay the exact models, interleaved, and compare MSDE_10")
     ap.add_argument("--blas-threads", type=int, default=1,
@@ -116,6 +124,20 @@ def _replay(clf, models, tds, t_imu, az, cut, config, timing: dict | None = None
     return wall
 
 
+class _numpy_step:
+    """Replays inside use the numpy command step (terragp.motion._jit_step switched off)."""
+
+    def __enter__(self):
+        self.old = os.environ.get("TERRAGP_JIT")
+        os.environ["TERRAGP_JIT"] = "0"
+
+    def __exit__(self, *exc):
+        if self.old is None:
+            os.environ.pop("TERRAGP_JIT", None)
+        else:
+            os.environ["TERRAGP_JIT"] = self.old
+
+
 def _ms(x) -> float:
     return round(1e3 * float(x), 3)
 
@@ -156,6 +178,9 @@ def _one_seed(args, seed: int) -> dict:
     cut = np.searchsorted(t_imu, tds.stamp_ns, side="right")
     duration_s = (t_imu[-1] - t_imu[0]) * 1e-9
 
+    from terragp.motion.rollout import warm_step
+
+    compiled = args.noise == "augmented" and warm_step(models.values())
     config = {"noise": args.noise, "initial_terrain": args.initial_terrain}
     former = {"noise": "linearised", "initial_terrain": str(clf.classes_[0])}
     # the first replay of each compiles (velocity models, the fast classifier): not timed
@@ -165,8 +190,12 @@ def _one_seed(args, seed: int) -> dict:
     run: dict = {}
     ex: dict = {}
     other_walls: list[float] = []
+    np_run: dict = {}
     max_dpos = 0.0
     for _ in range(args.repeats):
+        if args.compare_step and compiled:
+            with _numpy_step():
+                _replay(clf, models, tds, t_imu, az, cut, config, np_run)
         if exact_models is not None:
             _replay(clf_exact, exact_models, tds, t_imu, az, cut, config, ex)
         if args.compare:
@@ -197,6 +226,7 @@ def _one_seed(args, seed: int) -> dict:
         "steps_wall_s": round(steps, 4),
         "steps_real_time_factor": round(duration_s / steps, 1),
         "classification_total_s": round(float(np.median(run["cls"])), 4),
+        "step_backend": "numba" if compiled else "numpy",
         "n_inducing": args.n_inducing,
         "cov_inducing": args.cov_inducing,
         "noise": args.noise,
@@ -224,6 +254,16 @@ def _one_seed(args, seed: int) -> dict:
         m_ex = R.msde(tds.pose_xyt, res_e.trajectory.mean[:, :3], 10)
         res.update({"msde_10_fast_m": round(m_fast, 5), "msde_10_exact_m": round(m_ex, 5),
                     "msde_10_relative_difference": round(m_fast / m_ex - 1.0, 5)})
+    if np_run:
+        nw = float(np.median(np_run["walls"]))
+        res.update({
+            "numpy_step_real_time_factor": round(duration_s / nw, 1),
+            "numpy_step_steps_real_time_factor": round(
+                duration_s / float(np.median(np_run["steps"])), 1),
+            "wall_ratio_numpy_step_to_compiled": round(nw / wall, 3),
+            "max_position_difference_to_numpy_step_m": float(
+                np.max(np.abs(np_run["traj"] - run["traj"]))),
+        })
     if args.compare:
         ow = float(np.median(other_walls))
         res["former_real_time_factor"] = round(duration_s / ow, 1)
@@ -247,6 +287,7 @@ def _run(args) -> int:
         rows.append(res)
     if len(rows) > 1:
         keys = [k for k in ("real_time_factor", "real_time_factor_cpu", "exact_real_time_factor",
+                            "numpy_step_real_time_factor", "wall_ratio_numpy_step_to_compiled",
                             "wall_ratio_exact_to_fast", "steps_real_time_factor",
                             "msde_10_fast_m", "msde_10_exact_m", "msde_10_relative_difference")
                 if k in rows[0]]

@@ -13,6 +13,13 @@ from terragp.motion.pipeline import DynamicPredictor, initial_pose_state, predic
 from terragp.motion.rollout import _compiled, rollout, ukf_step, ukf_step_single
 
 
+@pytest.fixture(autouse=True)
+def _numpy_step(monkeypatch):
+    # these tests hold the numpy single step to the batched one (the same BLAS sums, 1e-10);
+    # the numba step of the [fast] extra is held to this one in test_jit_step.py
+    monkeypatch.setenv("TERRAGP_JIT", "0")
+
+
 @pytest.fixture(scope="module")
 def sparse_models(tiny_world):
     from terragp.motion.velocity import fit_terrain_models

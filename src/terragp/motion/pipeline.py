@@ -50,7 +50,7 @@ from terragp.logs import DriveLog
 from terragp.motion.dataset import VelocityDataset
 from terragp.motion.features import DEFAULT_TAU_MPS, WINDOW, fft_features
 from terragp.motion.mixture import MIXTURE_LABEL, MixtureVelocityModel
-from terragp.motion.rollout import _compiled, ukf_step_single
+from terragp.motion.rollout import _compiled, ukf_step_single, warm_step
 from terragp.motion.velocity import OutOfRangeWarning
 
 __all__ = [
@@ -391,6 +391,10 @@ class DynamicPredictor:
         self.n_out_of_range = 0
         self.n_nan = 0
         self.n_gaps = 0
+        if use_ukf and noise == "augmented":
+            # the compiled command step (the [fast] extra) is compiled or loaded now, not at
+            # the first command
+            warm_step(models.values())
 
     # -- IMU -----------------------------------------------------------------------------
     def add_imu(self, stamp_ns: np.ndarray, az: np.ndarray) -> None:

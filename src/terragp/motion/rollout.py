@@ -38,10 +38,11 @@ from terragp._geometry import wrap_angle
 from terragp._linalg import small_cholesky
 from terragp.errors import InputError
 from terragp.filters import ukf
+from terragp.motion import _jit_step
 from terragp.motion.mixture import moment_match
 
 __all__ = ["CompiledVelocity", "RolloutResult", "compile_velocity", "rollout", "ukf_step",
-           "ukf_step_single"]
+           "ukf_step_single", "warm_step"]
 
 _N_STATE = 5
 _N_AUG = 7  # the state and the GP's standard-normal noise (w_v, w_omega)
@@ -490,6 +491,7 @@ _SIGMA[8:13] = -np.eye(_N_STATE)
 _SQ_F = float(_SQ)
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_JIT_WEIGHTS = (_WM, _WC, float(_N_AUG + _LAM), _SQ_F)
 
 
 def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: float,
@@ -519,6 +521,13 @@ def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: floa
         GP mean of ``(v, omega)`` at the belief's mean and its predictive variance there.
     """
     c = _compiled(model)
+    f = c._fused
+    if f is not None and c.mixture is None and f.one_model:
+        jp = _jit_step.params_for(f)  # the compiled step (the [fast] extra), where it applies
+        if jp is not None:
+            out = _jit_step.step(mean, cov, cmd, dt, jp, _JIT_WEIGHTS)
+            if out is not None:
+                return out
     A = (_N_AUG + _LAM) * cov
     S = small_cholesky(A)  # eq. (3.164), the state block
     if S is None:
@@ -526,7 +535,6 @@ def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: floa
     Y = _SIGMA @ S.T  # the 15 sigma states (ukf.sigma_points' order), transformed below
     Y += mean
     vel = Y[_DISTINCT, 3:5]  # eq. (10): the 11 distinct states' v_prev, omega_prev
-    f = c._fused
     if f is not None and c.mixture is None and f.one_model:
         mu_all, v_var, w_var = f.predict_one_model(cmd, vel)
     else:
@@ -563,6 +571,23 @@ def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: floa
     P += P.T
     P *= 0.5
     return mu, P, mu_all[0], np.array([v_var, w_var])
+
+
+def warm_step(models: Any) -> bool:
+    """Compile :func:`ukf_step_single`'s numba step (or load it from numba's disk cache) now,
+    for the first of ``models`` (velocity models) it applies to, so that the first command of
+    a live node does not wait for it. Returns whether the compiled step will be used."""
+    for model in models:
+        c = _compiled(model)
+        f = c._fused
+        if f is None or c.mixture is not None or not f.one_model:
+            continue
+        jp = _jit_step.params_for(f)
+        if jp is not None:
+            _jit_step.step(np.zeros(_N_STATE), np.eye(_N_STATE), np.zeros(4), 0.1, jp,
+                           _JIT_WEIGHTS)
+            return True
+    return False
 
 
 @dataclass(frozen=True)
