@@ -28,6 +28,17 @@ from terragp.motion.rollout import (
 EPS = np.finfo(float).eps
 
 
+@pytest.fixture(autouse=True)
+def _compiled_step_works():
+    # a compile failure would switch the compiled step off with a warning and every test here
+    # would compare the numpy step with itself: fail instead
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message="the compiled command step is unavailable")
+        assert _jit_step._kernel() is not None
+        yield
+    assert _jit_step._broken is None and _jit_step.enabled()
+
+
 @pytest.fixture(scope="module")
 def sparse_models(tiny_world):
     from terragp.motion.velocity import fit_terrain_models
@@ -209,3 +220,22 @@ def test_vectorised_exp_is_within_one_ulp_of_libm():
     _jit_step.vexp(edge, out, np.empty_like(edge), np.empty_like(edge))
     with np.errstate(over="ignore"):
         np.testing.assert_array_equal(out, np.exp(edge))
+
+
+def test_a_numba_that_cannot_compile_switches_to_the_numpy_step(sparse_models, monkeypatch):
+    c = _compiled(sparse_models[sorted(sparse_models)[0]])
+    mean = np.array([0.0, 0.0, 0.1, 0.5, 0.0])
+    cov = np.diag([1e-4, 1e-4, 1e-5, 1e-4, 1e-4])
+    cmd = np.array([0.5, 0.6, 0.5, 0.6])
+    ref = _numpy_step(monkeypatch, mean, cov, cmd, 0.3, c)
+
+    def broken(*a):
+        raise TypeError("no implementation for this numba")
+
+    monkeypatch.setattr(_jit_step, "_broken", None)  # restored after the test (monkeypatch)
+    monkeypatch.setattr(_jit_step, "_compiled_step", broken)
+    with pytest.warns(RuntimeWarning, match="compiled command step is unavailable.*TypeError"):
+        got = ukf_step_single(mean, cov, cmd, 0.3, c)
+    for a, b in zip(got, ref, strict=True):
+        assert np.array_equal(a, b)
+    assert not _jit_step.enabled() and not warm_step(sparse_models.values())

@@ -21,10 +21,12 @@ whose GPs are all ``c * SE`` with sparse (VFE) posteriors. Anything else (exact 
 a linear or kinematic term) and a state factor that is not numerically positive definite (the
 UKF's jitter schedule, with its warning) take the numpy step.
 
-Used when numba imports and the environment variable ``TERRAGP_JIT`` is not ``0``
-(:func:`enabled`). The first call in a fresh environment compiles (a few seconds, cached on disk
-by numba afterwards); :class:`terragp.motion.pipeline.DynamicPredictor` compiles at
-construction, so a live node does not pay it on its first command.
+Used when numba is installed and the environment variable ``TERRAGP_JIT`` is not ``0``
+(:func:`enabled`). The first call in a fresh environment compiles (about 2 s, cached on disk by
+numba afterwards: 0.3 s); :class:`terragp.motion.pipeline.DynamicPredictor` compiles at
+construction, so a live node does not pay it on its first command. A numba that fails to
+import or to compile switches the compiled step off for the process, with one warning, and the
+numpy step runs.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from __future__ import annotations
 import importlib.util
 import math
 import os
+import warnings
 from typing import Any
 
 import numpy as np
@@ -43,9 +46,10 @@ _HAVE_NUMBA = importlib.util.find_spec("numba") is not None
 
 
 def enabled() -> bool:
-    """Whether the compiled step is used: numba imports and ``TERRAGP_JIT`` is not ``0``."""
-    return _HAVE_NUMBA and os.environ.get("TERRAGP_JIT", "1").strip().lower() not in (
-        "0", "false", "no", "off")
+    """Whether the compiled step is used: numba is installed (and compiled it),
+    ``TERRAGP_JIT`` is not ``0``."""
+    return _HAVE_NUMBA and _broken is None and os.environ.get(
+        "TERRAGP_JIT", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
 class JitParams:
@@ -298,16 +302,40 @@ def _step_py(mean, cov, cmd, dt, shift, W, wval, const, t_c0, t_c1, t_col, t_off
 _compiled_step: Any = None
 #: the compiled ``_vexp_py`` (set by ``_kernel``; ``_step_py`` calls it by this name)
 vexp: Any = None
+#: why the compiled step was switched off for this process (None: it was not)
+_broken: str | None = None
+
+
+def _disable(why: str) -> None:
+    """Switch the compiled step off for this process, with one warning saying why."""
+    global _broken
+    if _broken is None:
+        _broken = why
+        warnings.warn(f"the compiled command step is unavailable ({why}); the streaming "
+                      "pipeline uses the numpy step (the same predictions, slower). Reinstall "
+                      'numba (pip install "terragp[fast]"), or set TERRAGP_JIT=0 to silence '
+                      "this", RuntimeWarning, stacklevel=3)
+
+
+def _njit(fn: Any) -> Any:
+    import numba
+
+    try:  # numba's disk cache next to this file, or its per-user cache directory
+        return numba.njit(cache=True, nogil=True)(fn)
+    except RuntimeError:  # neither writable: compile in every process
+        return numba.njit(cache=False, nogil=True)(fn)
 
 
 def _kernel() -> Any:
+    """The compiled step function (None when it was switched off)."""
     global _compiled_step, vexp
-    if _compiled_step is None:
-        import numba
-
-        vexp = numba.njit(cache=True, nogil=True)(_vexp_py)
-        # no fastmath: sums in program order, the same numbers on every CPU
-        _compiled_step = numba.njit(cache=True, nogil=True)(_step_py)
+    if _compiled_step is None and _broken is None:
+        try:
+            vexp = _njit(_vexp_py)
+            # no fastmath: sums in program order, the same numbers on every CPU
+            _compiled_step = _njit(_step_py)
+        except Exception as e:  # an import that fails (a broken numba install)
+            _disable(f"{type(e).__name__}: {e}")
     return _compiled_step
 
 
@@ -320,11 +348,18 @@ def step(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: float, p: JitPa
     ``weights`` are ``(wm, wc, n + lambda, sqrt(n + lambda))`` of the 15 sigma points.
     """
     wm, wc, n_lam, sq = weights
-    ok, mu, P, vw0, var = _kernel()(
-        np.ascontiguousarray(mean, dtype=float), np.ascontiguousarray(cov, dtype=float),
-        np.ascontiguousarray(cmd, dtype=float), float(dt), p.shift, p.W, p.wval,
-        p.const, p.t_c0, p.t_c1, p.t_col, p.t_off, p.t_amp, p.t_scale, p.ops, p.noise,
-        n_lam, sq, wm, wc)
+    kernel = _kernel()
+    if kernel is None:
+        return None
+    try:
+        ok, mu, P, vw0, var = kernel(
+            np.ascontiguousarray(mean, dtype=float), np.ascontiguousarray(cov, dtype=float),
+            np.ascontiguousarray(cmd, dtype=float), float(dt), p.shift, p.W, p.wval,
+            p.const, p.t_c0, p.t_c1, p.t_col, p.t_off, p.t_amp, p.t_scale, p.ops, p.noise,
+            n_lam, sq, wm, wc)
+    except Exception as e:  # the first call compiles: a numba that cannot (not one we tested)
+        _disable(f"{type(e).__name__}: {e}")
+        return None
     if not ok:
         return None
     return mu, P, vw0, var
