@@ -47,6 +47,21 @@ def sparse_models(tiny_world):
                               n_hyper=60, random_state=0, n_inducing=25)
 
 
+@pytest.fixture(scope="module")
+def chain_model(tiny_world):
+    # a residual GP over a pooled one (fit_hierarchical_models' shape): four sparse SE terms,
+    # two per output, summed in the mean and the variance
+    from terragp.motion.velocity import GPVelocityModel
+    from terragp.motion.velocity_fit import fit_pooled_model
+
+    data = {k: (d.X, d.Y) for k, d in tiny_world["ds"].items()}
+    pooled = fit_pooled_model(data, n_max=90, n_hyper=60, random_state=0, n_restarts=0,
+                              maxiter=8, n_inducing=20)
+    X, Y = data[sorted(data)[0]]
+    return GPVelocityModel("chain", prior=pooled, n_max=90, n_hyper=60, random_state=1,
+                           maxiter=8, n_inducing=25).fit(X, Y)
+
+
 def _numpy_step(monkeypatch, *args):
     with monkeypatch.context() as m:
         m.setenv("TERRAGP_JIT", "0")
@@ -89,9 +104,11 @@ def test_compiled_step_applies_to_sparse_models_only(tiny_models, sparse_models,
 
 
 def test_compiled_step_equals_numpy_step_to_the_rounding_of_its_sums(sparse_models,
-                                                                      monkeypatch):
-    for name in sorted(sparse_models):
-        c = _compiled(sparse_models[name])
+                                                                      chain_model, monkeypatch):
+    chain = _compiled(chain_model)._fused
+    assert len(chain.se) == 4 and sorted(col for _, _, col, _ in chain.se) == [0, 0, 1, 1]
+    for model in [*(sparse_models[k] for k in sorted(sparse_models)), chain_model]:
+        c = _compiled(model)
         f = c._fused
         jp = _jit_step.params_for(f)
         M = f.W.shape[1]
