@@ -17,7 +17,7 @@ pytest.importorskip("numba", reason="numba (the [fast] extra) is not installed: 
 from terragp.errors import JitterWarning
 from terragp.motion import _jit_step
 from terragp.motion.mixture import MixtureVelocityModel
-from terragp.motion.pipeline import initial_pose_state, predict_fixed, run_dynamic
+from terragp.motion.pipeline import DynamicPredictor, initial_pose_state, predict_fixed, run_dynamic
 from terragp.motion.rollout import (
     _JIT_WEIGHTS,
     _compiled,
@@ -215,6 +215,12 @@ def test_streaming_replay_with_the_compiled_step(tiny_world, sparse_models, tiny
     assert calls["n"] == n_fast  # none with it switched off
     assert np.array_equal(applied, ref.trajectory.applied)
     assert np.array_equal(fast.class_filtered, ref.class_filtered)
+    start = initial_pose_state(0.0, 0.0, 0.0)
+    assert not DynamicPredictor(tiny_gpc, sparse_models, start=start).compiled_step
+    monkeypatch.delenv("TERRAGP_JIT")
+    assert DynamicPredictor(tiny_gpc, sparse_models, start=start).compiled_step
+    assert not DynamicPredictor(tiny_gpc, sparse_models, start=start,
+                                noise="linearised").compiled_step
     np.testing.assert_allclose(fast.trajectory.mean, ref.trajectory.mean, rtol=1e-9,
                                atol=1e-11)
     _close_cov(fast.trajectory.cov, ref.trajectory.cov, 1e-8)

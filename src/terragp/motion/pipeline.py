@@ -340,6 +340,9 @@ class DynamicPredictor:
         The Bayes filter's state; it starts at the classifier's class prior.
     current : str
         The applied model's label: a terrain, or ``"mixture"`` before the first classification.
+    compiled_step : bool
+        Whether the terrain models' command steps run compiled (numba, the ``[fast]`` extra;
+        :mod:`terragp.motion._jit_step`) rather than in numpy.
     """
 
     def __init__(self, classifier: TerrainClassifier, models: Mapping[str, VelocityModel],
@@ -391,10 +394,9 @@ class DynamicPredictor:
         self.n_out_of_range = 0
         self.n_nan = 0
         self.n_gaps = 0
-        if use_ukf and noise == "augmented":
-            # the compiled command step (the [fast] extra) is compiled or loaded now, not at
-            # the first command
-            warm_step(models.values())
+        # the compiled command step (the [fast] extra) is compiled or loaded now, not at the
+        # first command
+        self.compiled_step = use_ukf and noise == "augmented" and warm_step(models.values())
 
     # -- IMU -----------------------------------------------------------------------------
     def add_imu(self, stamp_ns: np.ndarray, az: np.ndarray) -> None:

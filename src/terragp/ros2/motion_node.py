@@ -614,7 +614,9 @@ class _LiveMotion:
         node.get_logger().info(
             f"terragp node motion: terrains {list(stream.classes)}, commands "
             f"{cmd_topic} ({command_type}), IMU {topics['imu']}, pose {topics['odometry']}, "
-            f"horizon {stream.horizon_s} s, anchor {stream.anchor}")
+            f"horizon {stream.horizon_s} s, anchor {stream.anchor}, command step "
+            + ("compiled (numba)" if stream.predictor.compiled_step
+               else 'numpy (pip install "terragp[fast]" compiles it)'))
 
     # -- types ---------------------------------------------------------------------------
     def _subscribe_commands(self, type_name: str) -> None:
