@@ -174,10 +174,20 @@ def test_cg_and_cholesky_newton_agree_and_cg_factorises_once(rng):
     assert b.n_factorisations == 1
 
 
+#: the cap's warning says how far from the stopping rule the last step was
+_STALL = r"after 1 Newton iterations .*\(last step: objective gain \d.*, largest latent change \d"
+
+
 def test_newton_cap_warns(rng):
     X, y = _binary_data(rng, n=50)
-    with pytest.warns(ConvergenceWarning, match="Newton iterations"):
+    with pytest.warns(ConvergenceWarning, match=_STALL):
         GPClassifier(optimizer=None, max_iter_newton=1).fit(X, y)
+
+
+def test_sparse_newton_cap_warns(rng):
+    X, y = _binary_data(rng, n=60)
+    with pytest.warns(ConvergenceWarning, match="sparse Laplace mode finding stopped " + _STALL):
+        GPClassifier(optimizer=None, max_iter_newton=1, n_inducing=20).fit(X, y)
 
 
 def test_newton_line_search_handles_extreme_prior(rng):

@@ -145,13 +145,27 @@ def halving_step(a: np.ndarray, Ka: np.ndarray, da: np.ndarray, Kda: np.ndarray,
 
 
 def newton_update(a: np.ndarray, Ka: np.ndarray, da: np.ndarray, Kda: np.ndarray, psi: float,
-                  psi_of, tol: float) -> tuple[float, np.ndarray, np.ndarray, float, bool]:
+                  psi_of, tol: float
+                  ) -> tuple[float, np.ndarray, np.ndarray, float, bool, tuple[float, float]]:
     """One binary Newton update: :func:`halving_step`, then RW Alg. 3.1's stopping rule (the
     gain of ``Psi`` below ``tol`` and the largest latent change below ``sqrt(tol)``).
-    Returns ``(step, a, Ka, psi, converged)``."""
+    Returns ``(step, a, Ka, psi, converged, (gain, change))``."""
     step, a_new, Ka_new, psi_new = halving_step(a, Ka, da, Kda, psi, psi_of)
     df = float(np.max(np.abs(step * Kda))) if Kda.size else 0.0
-    return step, a_new, Ka_new, psi_new, bool(psi_new - psi < tol and df < math.sqrt(tol))
+    gain = psi_new - psi
+    return (step, a_new, Ka_new, psi_new, bool(gain < tol and df < math.sqrt(tol)),
+            (gain, df))
+
+
+def stall_message(what: str, max_iter: int, tol: float, last: tuple[float, float]) -> str:
+    """The warning of a binary mode finding that hit its iteration cap, with how far from the
+    stopping rule its last step was (a non-log-concave likelihood, whose ``W+`` drops the
+    negative curvature, can converge only linearly: a robust GPC of ``reproduce`` needed 89
+    exact Newton steps, or 128 with CG-solved ones)."""
+    gain, change = last
+    return (f"{what} stopped after {max_iter} Newton iterations without reaching tol={tol:g} "
+            f"(last step: objective gain {gain:.1e}, largest latent change {change:.1e}); "
+            "increase max_iter_newton or check the hyperparameters")
 
 
 def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Likelihood, *,
@@ -214,6 +228,7 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
     solve = make_solver(K, solver, cg_tol=cg_tol, max_cg=max_cg, precond_rank=precond_rank)
     converged = False
     it = 0
+    last = (math.nan, math.nan)  # the last step's gain and latent change
     while it < max_iter:
         it += 1
         _, d1, d2, d3 = likelihood.derivatives(y, f)
@@ -234,15 +249,13 @@ def laplace_binary(K: np.ndarray, y: np.ndarray, m: np.ndarray, likelihood: Like
         else:  # K a_new = K b - K W^1/2 z: CG formed K W^1/2 z already
             Kda = Kb - KsWz - Ka
         # step halving: Psi must not decrease
-        _, a, Ka, psi, converged = newton_update(a, Ka, da, Kda, psi, psi_of, tol)
+        _, a, Ka, psi, converged, last = newton_update(a, Ka, da, Kda, psi, psi_of, tol)
         f = Ka + m
         if converged:
             break
     if not converged:
-        warnings.warn(
-            f"Laplace mode finding stopped after {max_iter} Newton iterations without reaching "
-            f"tol={tol:g}; increase max_iter_newton or check the hyperparameters",
-            ConvergenceWarning, stacklevel=3)
+        warnings.warn(stall_message("Laplace mode finding", max_iter, tol, last),
+                      ConvergenceWarning, stacklevel=3)
     return laplace_binary_at_mode(K, y, m, likelihood, a, f, n_newton=it, converged=converged,
                                   n_factorisations=solve.n_factorisations,
                                   n_matvec=n_mv + solve.n_matvec)

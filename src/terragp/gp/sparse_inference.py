@@ -47,7 +47,7 @@ from scipy.special import logsumexp, softmax
 
 from terragp._linalg import cho_solve, cholesky, solve_lower
 from terragp.errors import ConvergenceWarning
-from terragp.gp.inference import halving_step, newton_update, positive_W
+from terragp.gp.inference import halving_step, newton_update, positive_W, stall_message
 from terragp.gp.likelihoods import Likelihood
 from terragp.gp.solvers import conjugate_gradients
 
@@ -228,6 +228,7 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
 
     psi = psi_of(a, Ka)
     it = 0
+    last = (math.nan, math.nan)  # the last step's gain and latent change
     LA_pre = precond_LA
     while True:
         converged, by_cg = False, False
@@ -251,7 +252,8 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
                 LA_pre, by_cg = (LA_pre, True) if LA_new is None else (LA_new, False)
             Kda = prior.matvec(da)
             # step halving: Psi must not decrease
-            step, a, Ka, psi, converged = newton_update(a, Ka, da, Kda, psi, psi_of, tol)
+            step, a, Ka, psi, converged, last = newton_update(a, Ka, da, Kda, psi, psi_of,
+                                                              tol)
             f = Ka + m
             if converged:
                 break
@@ -263,10 +265,8 @@ def sparse_laplace_binary(prior: FITCPrior, y: np.ndarray, m: np.ndarray,
             break
         LA_pre = post.wood.LA  # an inexact step stalled short of the mode: go on from here
     if not converged:
-        warnings.warn(
-            f"sparse Laplace mode finding stopped after {max_iter} Newton iterations without "
-            f"reaching tol={tol:g}; increase max_iter_newton or check the hyperparameters",
-            ConvergenceWarning, stacklevel=3)
+        warnings.warn(stall_message("sparse Laplace mode finding", max_iter, tol, last),
+                      ConvergenceWarning, stacklevel=3)
     return post
 
 
