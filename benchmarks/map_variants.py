@@ -23,6 +23,12 @@ variants of the two noise-aware GPCs (docs/traversability.md, "Two more things t
    untraversable (the poses ahead of a press that are safe), ``rho1`` of hazards labelled
    traversable (driven over). ``(rho0, rho1) = (0.05, 0.05)`` is the default robust GPC.
 
+5. **Press label noise by distance ahead** (``press_noise``): ``rho0`` per press pose, by the
+   quartile of its distance ahead of the robot, and ``rho1`` for the driven poses, each the
+   share the run's out-of-fold predictions of the same method (its ``validation_predictions.npz``)
+   call wrong (one EM step of the label-noise model: no ground truth read), clipped to
+   ``[0.01, 0.45]``. Near poses of a press may be the hazard's safe rim, far ones the hazard.
+
 ``fringe`` is a diagnosis, not a variant: for the three methods' own maps it prints, for the
 truly safe cells by their distance to the nearest truly untraversable cell, the share the map
 calls untraversable (p > 0.5) and their median p (where a map loses ROC AUC).
@@ -50,27 +56,32 @@ import numpy as np
 
 METHODS = ("gpc_height_robust", "gpc_gestalt_robust", "heuristic_gestalt")
 TURNS = {"own": [], "rev": [4], "quarter": [2, 4, 6]}  # k of 8 headings: 2 pi k / 8
-VARIANTS = ("turns", "mean", "prior_mean", "label_noise", "fringe")
+VARIANTS = ("turns", "mean", "prior_mean", "label_noise", "press_noise", "fringe")
 #: (rho0, rho1) of the label-noise variant; the first is the default robust likelihood.
 NOISE_RATES = ((0.05, 0.05), (0.15, 0.02), (0.3, 0.02), (0.45, 0.01))
 
 
-def flip_logistic(rho0: float, rho1: float):
+def flip_logistic(rho0, rho1: float):
     """``p(y = +1 | f) = rho0 + c sigma(f)``, ``p(y = -1 | f) = rho1 + c sigma(-f)``,
     ``c = 1 - rho0 - rho1``: :class:`terragp.gp.RobustLogistic`'s derivatives with the floor
     ``epsilon / 2`` made ``rho0`` or ``rho1`` by the label (the two agree at ``rho0 = rho1 =
-    epsilon / 2``; its ``predict_proba`` is the class's, ``sigma`` under the Gaussian)."""
+    epsilon / 2``; its ``predict_proba`` is the class's, ``sigma`` under the Gaussian).
+    ``rho0`` may be an array, one floor per training label (the fit's ``y``)."""
     from scipy.special import expit, log_expit
 
     from terragp.gp.likelihoods import RobustLogistic
 
     class FlipLogistic(RobustLogistic):
         def __init__(self) -> None:
-            super().__init__(rho0 + rho1)
+            super().__init__(float(np.mean(rho0)) + rho1)  # (its name only: derivatives below)
 
         def derivatives(self, y, f):
-            r = np.where(y > 0, rho0, rho1)
-            a = 1.0 - rho0 - rho1
+            r0 = rho0
+            if np.ndim(rho0) and np.shape(rho0) != np.shape(y):
+                raise ValueError(f"rho0 has one floor per training label ({np.shape(rho0)}), "
+                                 f"but the labels are {np.shape(y)}")
+            r = np.where(y > 0, r0, rho1)
+            a = 1.0 - r0 - rho1
             z = y * f
             s = expit(z)
             g = s * (1.0 - s)
@@ -167,7 +178,7 @@ def main() -> None:
                 if turn == "own":
                     per_heading[m] = tmap.probability_per_heading
                 report(m, turn, len(y), tmap.probability)
-        if "prior_mean" in args.variants or "label_noise" in args.variants:
+        if {"prior_mean", "label_noise", "press_noise"} & set(args.variants):
             _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report)
     if "fringe" in args.variants:
         _fringe(per_heading, gt, cfg.map_resolution_m)
@@ -229,6 +240,30 @@ def _label_weights(path: Path) -> None:
           + "; ".join(cells), flush=True)
 
 
+def _press_noise(path: Path, method: str, y: np.ndarray, ahead_m: np.ndarray
+                 ) -> tuple[np.ndarray, float, list[str]]:
+    """Variant 5's floors: ``rho0`` per label (press poses by the quartile of their distance
+    ahead; 0.05 at driven ones, where it is not used) and ``rho1``, from the out-of-fold
+    terrain probabilities ``p`` of ``method``: the mean of ``1 - p`` over a bin's press poses
+    and of ``p`` over the driven ones."""
+    v = np.load(path)
+    if not np.array_equal(v["y"], y[v["patch_index"]]):
+        raise SystemExit(f"{path} does not belong to this seed's patch set")
+    p = np.full(y.size, np.nan)
+    p[v["patch_index"]] = v[f"p_{method}"]
+    press = y == 1
+    edges = np.quantile(ahead_m[press], [0.0, 0.25, 0.5, 0.75, 1.0])
+    b = np.clip(np.searchsorted(edges, ahead_m, side="right") - 1, 0, 3)
+    rho0 = np.full(y.size, 0.05)
+    bins = []
+    for k in range(4):
+        sel = press & (b == k)
+        r = float(np.clip(np.nanmean(1.0 - p[sel]), 0.01, 0.45))
+        rho0[sel] = r
+        bins.append(f"{edges[k]:.2f}-{edges[k + 1]:.2f} m: {r:.3f}")
+    return rho0, float(np.clip(np.nanmean(p[~press]), 0.01, 0.45)), bins
+
+
 def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
     """Variants 3 and 4: the robust GPCs with another prior mean or label-noise model, the
     run's fold-median ``theta3, theta4``, all patches (sparse above ``cfg.map_n_inducing``)."""
@@ -251,6 +286,13 @@ def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
             runs += [(f"rho {r0:g}/{r1:g}", LogMean(*th, theta1_bounds="fixed",
                                                    theta2_bounds="fixed"),
                       flip_logistic(r0, r1)) for r0, r1 in NOISE_RATES]
+        if "press_noise" in args.variants:
+            th = fit_log_mean(Z, y)
+            r0, r1, bins = _press_noise(Path(args.run) / "validation_predictions.npz", m, y,
+                                        ps.ahead_m)
+            print(f"{m}: rho0 by distance ahead {bins}, rho1 {r1:.3f}", flush=True)
+            runs.append(("press dist", LogMean(*th, theta1_bounds="fixed",
+                                               theta2_bounds="fixed"), flip_logistic(r0, r1)))
         if "prior_mean" in args.variants and rep == "height":
             s = np.max(gestalt_features(X) / thr, axis=1)
             th1, th2 = fit_log_mean(Z, y, sq_norm=s * s)
