@@ -88,15 +88,14 @@ class JitParams:
 
 
 def params_for(fused: Any) -> JitParams | None:
-    """The compiled step's arrays of ``fused`` (cached on it), or None when it does not apply
-    (module docstring) or numba is not used."""
+    """The compiled step's arrays of ``fused`` (a ``CompiledVelocity.single``; cached on it),
+    or None when it does not apply (module docstring) or numba is not used."""
     if not enabled():
         return None
     if hasattr(fused, "_jit_params"):
         cached: JitParams | None = fused._jit_params
         return cached
-    ok = (fused.one_model and fused.n_groups == 1
-          and all(t.Mt is not None for _, _, _, t in fused.se))
+    ok = fused.one_model and all(t.Mt is not None for _, _, _, t in fused.se)
     p = JitParams(fused) if ok else None
     fused._jit_params = p
     return p

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from terragp._linalg import cholesky, solve_lower, solve_upper
+from terragp._linalg import cholesky, solve_lower, solve_upper, sym_matvec
 
 __all__ = ["ProjectedLatent", "compile_latent"]
 
@@ -119,9 +119,7 @@ class ProjectedLatent:
     def _quadratic_forms(self, kz: np.ndarray) -> list[float]:
         """``k_Z^T G_p k_Z`` of one window for every pair ``p``: one ``dsymv`` each, which
         reads one triangle of the symmetric ``G_p``, half of ``G``'s memory per window."""
-        from scipy.linalg.blas import dsymv
-
-        return [float(kz @ dsymv(1.0, Gf, kz, lower=0)) for Gf in self._Gf]
+        return [float(kz @ sym_matvec(Gf, kz, lower=False)) for Gf in self._Gf]
 
     def proba(self, X: np.ndarray, n_quadrature: int = 20) -> np.ndarray:
         """Class probabilities (M, C): :func:`terragp.gp.softmax_quadrature.

@@ -263,6 +263,10 @@ class CompiledVelocity:
                                          for _, c in mixture):
             self._fused = _Fused([(c.terms, c.noise_var) for _, c in mixture])
             self._weights = np.array([wk for wk, _ in mixture])
+        #: the one model of ``c * SE`` terms whose command step is ``_Fused``'s one-model
+        #: path (``ukf_step_single``: compiled with the [fast] extra), else None
+        self.single: _Fused | None = (self._fused if self._fused is not None
+                                      and mixture is None and self._fused.one_model else None)
 
     def predict(self, U: np.ndarray, n_var: int) -> tuple[np.ndarray, np.ndarray]:
         if self._fused is not None:
@@ -502,7 +506,9 @@ def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: floa
     operations: the 5 x 5 factor by one LAPACK call (the UKF's jitter schedule only when it
     fails), the 15 sigma states by one product, transformed in place (kinematics, then the
     deviations from the unscented mean), one model's GP terms by
-    :meth:`_Fused.predict_one_model`, scalars as Python floats.
+    :meth:`_Fused.predict_one_model`, scalars as Python floats. With numba installed (the
+    ``[fast]`` extra) the step of one sparse model runs compiled
+    (:func:`terragp.motion._jit_step.step`, the same arithmetic in one function).
 
     Parameters
     ----------
@@ -521,8 +527,8 @@ def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: floa
         GP mean of ``(v, omega)`` at the belief's mean and its predictive variance there.
     """
     c = _compiled(model)
-    f = c._fused
-    if f is not None and c.mixture is None and f.one_model:
+    f = c.single
+    if f is not None:
         jp = _jit_step.params_for(f)  # the compiled step (the [fast] extra), where it applies
         if jp is not None:
             out = _jit_step.step(mean, cov, cmd, dt, jp, _JIT_WEIGHTS)
@@ -535,7 +541,7 @@ def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: floa
     Y = _SIGMA @ S.T  # the 15 sigma states (ukf.sigma_points' order), transformed below
     Y += mean
     vel = Y[_DISTINCT, 3:5]  # eq. (10): the 11 distinct states' v_prev, omega_prev
-    if f is not None and c.mixture is None and f.one_model:
+    if f is not None:
         mu_all, v_var, w_var = f.predict_one_model(cmd, vel)
     else:
         U = np.empty((11, 6))  # eq. (10) inputs, the mean first (its variance is needed)
@@ -578,11 +584,8 @@ def warm_step(models: Any) -> bool:
     for the first of ``models`` (velocity models) it applies to, so that the first command of
     a live node does not wait for it. Returns whether the compiled step will be used."""
     for model in models:
-        c = _compiled(model)
-        f = c._fused
-        if f is None or c.mixture is not None or not f.one_model:
-            continue
-        jp = _jit_step.params_for(f)
+        f = _compiled(model).single
+        jp = _jit_step.params_for(f) if f is not None else None
         if jp is not None:
             _jit_step.step(np.zeros(_N_STATE), np.eye(_N_STATE), np.zeros(4), 0.1, jp,
                            _JIT_WEIGHTS)
