@@ -29,6 +29,18 @@ variants of the two noise-aware GPCs (docs/traversability.md, "Two more things t
    call wrong (one EM step of the label-noise model: no ground truth read), clipped to
    ``[0.01, 0.45]``. Near poses of a press may be the hazard's safe rim, far ones the hazard.
 
+``lml_params`` refits the robust GPCs with the fold-median ``theta3, theta4`` of the protocol's
+guarded LML selection (``metrics.json`` key ``lml_selection``) instead of the grid's.
+
+``committee`` asks the simulated operator where the two robust GPCs disagree most (query by
+committee) and prints each method's log loss on the answers; it also prints two label
+criteria of the run's out-of-fold predictions (driven poses, and presses as bags of poses).
+
+``oracle`` is a diagnosis that reads the ground truth, never a method: the robust GPCs trained
+with the press poses that are truly safe dropped (``no safe press``), and with every label
+replaced by the ground truth at its pose (``true labels``). It bounds what any label model of the
+press could gain.
+
 ``fringe`` is a diagnosis, not a variant: for the three methods' own maps it prints, for the
 truly safe cells by their distance to the nearest truly untraversable cell, the share the map
 calls untraversable (p > 0.5) and their median p (where a map loses ROC AUC).
@@ -56,7 +68,8 @@ import numpy as np
 
 METHODS = ("gpc_height_robust", "gpc_gestalt_robust", "heuristic_gestalt")
 TURNS = {"own": [], "rev": [4], "quarter": [2, 4, 6]}  # k of 8 headings: 2 pi k / 8
-VARIANTS = ("turns", "mean", "prior_mean", "label_noise", "press_noise", "fringe")
+VARIANTS = ("turns", "mean", "prior_mean", "label_noise", "press_noise", "fringe", "oracle",
+            "lml_params", "committee")
 #: (rho0, rho1) of the label-noise variant; the first is the default robust likelihood.
 NOISE_RATES = ((0.05, 0.05), (0.15, 0.02), (0.3, 0.02), (0.45, 0.01))
 
@@ -140,6 +153,7 @@ def main() -> None:
           f"({time.perf_counter() - t0:.0f} s)", flush=True)
     gt = None
     per_heading: dict[str, np.ndarray] = {}
+    tmaps: dict = {}
     print(f"{'method':20s} {'training':8s} {'n_train':>7s} {'ROC AUC':>8s} "
           f"{'p hazard':>8s} {'p safe':>7s} {'coverage':>8s}")
 
@@ -155,8 +169,10 @@ def main() -> None:
             rep = REPRESENTATION[m]
             X0, XK, y0 = ps.features(rep), ps.features_at_headings(rep), ps.y
             driven = (ps.source == DRIVEN) & (y0 == 0)
-            turns = TURNS.items() if m.endswith("_robust") and "turns" in args.variants \
+            turns = list(TURNS.items()) if m.endswith("_robust") and "turns" in args.variants \
                 else [("own", [])]
+            if m.endswith("_robust") and "lml_params" in args.variants:
+                turns.append(("lml", []))
             for turn, ks in turns:
                 Xs, ys = [X0], [y0]
                 for k in ks:  # the driven patches turned by 2 pi k / 8, where complete
@@ -164,8 +180,12 @@ def main() -> None:
                     Xs.append(XK[k][ok])
                     ys.append(np.zeros(int(ok.sum()), dtype=np.int64))
                 X, y = np.concatenate(Xs), np.concatenate(ys)
-                params = with_inducing(m, dict(metrics[m]["hyperparameters_median"]), len(y),
-                                       cfg.map_n_inducing)
+                hp = dict(metrics[m]["hyperparameters_median"])
+                if turn == "lml":  # the fold-median of the guarded LML selection's theta3, 4
+                    th = metrics["lml_selection"][m]["theta"]
+                    hp.update({q: float(np.median([t[q] for t in th]))
+                               for q in ("theta3", "theta4")})
+                params = with_inducing(m, hp, len(y), cfg.map_n_inducing)
                 fit = fit_traversability(X, y, m, params=params, max_train=None,
                                          random_state=args.seed, blas_threads=1)
                 tmap = traversability_map(None, fit.classifier.predict_proba, rep,
@@ -177,18 +197,77 @@ def main() -> None:
                                              cell_stamp_ns=grid.cell_stamp_ns)
                 if turn == "own":
                     per_heading[m] = tmap.probability_per_heading
+                    tmaps[m] = tmap
                 report(m, turn, len(y), tmap.probability)
-        if {"prior_mean", "label_noise", "press_noise"} & set(args.variants):
+        if {"prior_mean", "label_noise", "press_noise", "oracle"} & set(args.variants):
             _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report)
     if "fringe" in args.variants:
         _fringe(per_heading, gt, cfg.map_resolution_m)
         _label_weights(Path(args.run) / "validation_predictions.npz")
+    if "committee" in args.variants:
+        _bag_log_loss(Path(args.run) / "validation_predictions.npz", ps.press_index)
+        _committee(tmaps, arena, log, gt)
     if "mean" in args.variants:
         mean = 0.5 * (per_heading["gpc_height_robust"] + per_heading["gpc_gestalt_robust"])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # cells with no complete heading
             worst = np.nanmax(mean, axis=0)  # the map's rule: the worst heading
         report("mean of robust GPCs", "own", len(ps), worst)
+
+
+def _bag_log_loss(path: Path, press_index: np.ndarray) -> None:
+    """Two label criteria from the out-of-fold predictions of a run: the log loss at the driven
+    poses (labels that are right: driven over), and the multiple-instance log loss of each
+    press, ``-log(1 - prod_i (1 - q_i))`` over its poses ("the hazard is somewhere ahead"),
+    ``q = epsilon / 2 + (1 - epsilon) p`` the robust GPCs' label probability."""
+    from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON as eps
+
+    v = np.load(path)
+    pid = np.asarray(press_index)[v["patch_index"]]
+    drv = pid < 0
+    for m in ("gpc_height_robust", "gpc_gestalt_robust"):
+        q = eps / 2 + (1 - eps) * np.clip(v[f"p_{m}"], 1e-12, 1 - 1e-12)
+        bags = [-np.log1p(-np.prod(1.0 - q[pid == j])) for j in np.unique(pid[~drv])]
+        print(f"{m}: driven poses' log loss {-np.mean(np.log1p(-q[drv])):.4f} (floor "
+              f"{-np.log1p(-eps / 2):.4f}), presses' multiple-instance log loss "
+              f"{np.mean(bags):.1e} ({len(bags)} presses)", flush=True)
+
+
+def _committee(tmaps: dict, arena, log, gt: np.ndarray, n_list=(5, 10, 20, 50)) -> None:
+    """Questions where the two robust GPCs disagree most (``|p_height - p_gestalt|`` at a cell
+    and heading, times the ask weight ``exp(-d^2 / 2 L^2)``; one per cell), answered by the
+    simulated operator; each method's log loss on the answers, and its map's ROC AUC on the
+    cells not asked."""
+    from terragp.evaluation.traversability_ask import simulated_answers
+    from terragp.evaluation.traversability_mapscore import map_scores
+    from terragp.terrain.ask import question_scores
+
+    a, b = tmaps["gpc_height_robust"], tmaps["gpc_gestalt_robust"]
+    pa, pb = a.probability_per_heading, b.probability_per_heading
+    k, ix, iy = np.nonzero(np.isfinite(pa) & np.isfinite(pb))
+    path = np.asarray(log.odometry.position, dtype=float)[:, :2]
+    w = question_scores(a.x_m[ix], a.y_m[iy], pa[k, ix, iy], path)["weight"]
+    score = np.abs(pa[k, ix, iy] - pb[k, ix, iy]) * w
+    cell = ix * a.y_m.size + iy
+    order = np.lexsort((-score, cell))
+    first = order[np.concatenate([[True], cell[order][1:] != cell[order][:-1]])]
+    best = first[np.lexsort((cell[first], -score[first]))][: max(n_list)]
+    qs = [{"ix": int(ix[i]), "iy": int(iy[i]), "yaw_rad": float(a.headings[k[i]])} for i in best]
+    ans = simulated_answers(arena, log, a, qs)
+    print(f"committee: {len(qs)} questions, share untraversable {ans.mean():.2f}, "
+          f"mean |p_h - p_g| {np.mean(np.abs(pa - pb)[k[best], ix[best], iy[best]]):.2f}")
+    for n in n_list:
+        line = []
+        for m, t in tmaps.items():
+            p = np.clip(t.probability_per_heading[k[best[:n]], ix[best[:n]], iy[best[:n]]],
+                        1e-6, 1 - 1e-6)
+            y = ans[:n]
+            ll = float(-np.mean(y * np.log(p) + (1 - y) * np.log1p(-p)))
+            pm = np.array(t.probability, dtype=float)
+            pm[ix[best[:n]], iy[best[:n]]] = np.nan
+            auc = map_scores(pm, gt)["roc_auc_vs_ground_truth"]
+            line.append(f"{m[:12]} ll {ll:.3f} auc(not asked) {auc:.4f}")
+        print(f"  n={n:3d}: " + " | ".join(line), flush=True)
 
 
 def _fringe(per_heading: dict, gt: np.ndarray, resolution_m: float) -> None:
@@ -293,6 +372,23 @@ def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
             print(f"{m}: rho0 by distance ahead {bins}, rho1 {r1:.3f}", flush=True)
             runs.append(("press dist", LogMean(*th, theta1_bounds="fixed",
                                                theta2_bounds="fixed"), flip_logistic(r0, r1)))
+        if "oracle" in args.variants:
+            g = ps.gt_untraversable
+            keep = (y == 0) | (g == 1)
+            for name, sel, yy in (("no safe press", keep, y), ("true labels", g >= 0, g)):
+                yy = np.asarray(yy[sel], dtype=np.int64)
+                est = GPClassifier(kernel=berczi_kernel(hp["theta3"], hp["theta4"],
+                                                        theta3_bounds="fixed",
+                                                        theta4_bounds="fixed"),
+                                   mean=LogMean(*fit_log_mean(Z[sel], yy),
+                                                theta1_bounds="fixed", theta2_bounds="fixed"),
+                                   likelihood=flip_logistic(0.05, 0.05), optimizer=None,
+                                   random_state=args.seed, n_inducing=cfg.map_n_inducing
+                                   if sel.sum() > (cfg.map_n_inducing or sel.sum()) else None
+                                   ).fit(Z[sel], yy)
+                tmap = traversability_map(None, lambda Xq, e=est, s=sc: e.predict_proba(
+                    s.transform(Xq))[:, 1], rep, patches=grid)
+                report(m, name, int(sel.sum()), tmap.probability)
         if "prior_mean" in args.variants and rep == "height":
             s = np.max(gestalt_features(X) / thr, axis=1)
             th1, th2 = fit_log_mean(Z, y, sq_norm=s * s)
