@@ -240,7 +240,7 @@ def _committee(tmaps: dict, arena, log, gt: np.ndarray, n_list=(5, 10, 20, 50)) 
     cells not asked."""
     from terragp.evaluation.traversability_ask import simulated_answers
     from terragp.evaluation.traversability_mapscore import map_scores
-    from terragp.terrain.ask import question_scores
+    from terragp.terrain.ask import best_per_cell, question_scores
 
     a, b = tmaps["gpc_height_robust"], tmaps["gpc_gestalt_robust"]
     pa, pb = a.probability_per_heading, b.probability_per_heading
@@ -248,14 +248,11 @@ def _committee(tmaps: dict, arena, log, gt: np.ndarray, n_list=(5, 10, 20, 50)) 
     path = np.asarray(log.odometry.position, dtype=float)[:, :2]
     w = question_scores(a.x_m[ix], a.y_m[iy], pa[k, ix, iy], path)["weight"]
     score = np.abs(pa[k, ix, iy] - pb[k, ix, iy]) * w
-    cell = ix * a.y_m.size + iy
-    order = np.lexsort((-score, cell))
-    first = order[np.concatenate([[True], cell[order][1:] != cell[order][:-1]])]
-    best = first[np.lexsort((cell[first], -score[first]))][: max(n_list)]
+    best = best_per_cell(ix * a.y_m.size + iy, score, max(n_list))
     qs = [{"ix": int(ix[i]), "iy": int(iy[i]), "yaw_rad": float(a.headings[k[i]])} for i in best]
     ans = simulated_answers(arena, log, a, qs)
     print(f"committee: {len(qs)} questions, share untraversable {ans.mean():.2f}, "
-          f"mean |p_h - p_g| {np.mean(np.abs(pa - pb)[k[best], ix[best], iy[best]]):.2f}")
+          f"mean |p_h - p_g| {np.mean(np.abs(pa[k, ix, iy] - pb[k, ix, iy])[best]):.2f}")
     for n in n_list:
         line = []
         for m, t in tmaps.items():
@@ -346,7 +343,7 @@ def _press_noise(path: Path, method: str, y: np.ndarray, ahead_m: np.ndarray
 def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
     """Variants 3 and 4: the robust GPCs with another prior mean or label-noise model, the
     run's fold-median ``theta3, theta4``, all patches (sparse above ``cfg.map_n_inducing``)."""
-    from terragp.gp import GPClassifier, LogMean, berczi_kernel
+    from terragp.gp import GPClassifier, berczi_kernel
     from terragp.terrain.classifiers import OriginScaler, fit_log_mean
     from terragp.terrain.gestalt import gestalt_features
     from terragp.terrain.maps import traversability_map
@@ -359,52 +356,47 @@ def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
         sc = OriginScaler(per_feature=rep == "gestalt").fit(X)
         Z = sc.transform(X)
         hp = metrics[m]["hyperparameters_median"]
-        runs = []
+        every = np.ones(y.size, dtype=bool)
+        runs = []  # (name, prior mean, likelihood, patches fitted, their labels)
         if "label_noise" in args.variants:
             th = fit_log_mean(Z, y)
-            runs += [(f"rho {r0:g}/{r1:g}", LogMean(*th, theta1_bounds="fixed",
-                                                   theta2_bounds="fixed"),
-                      flip_logistic(r0, r1)) for r0, r1 in NOISE_RATES]
+            runs += [(f"rho {r0:g}/{r1:g}", fixed_log_mean(th), flip_logistic(r0, r1), every, y)
+                     for r0, r1 in NOISE_RATES]
         if "press_noise" in args.variants:
-            th = fit_log_mean(Z, y)
             r0, r1, bins = _press_noise(Path(args.run) / "validation_predictions.npz", m, y,
                                         ps.ahead_m)
             print(f"{m}: rho0 by distance ahead {bins}, rho1 {r1:.3f}", flush=True)
-            runs.append(("press dist", LogMean(*th, theta1_bounds="fixed",
-                                               theta2_bounds="fixed"), flip_logistic(r0, r1)))
-        if "oracle" in args.variants:
-            g = ps.gt_untraversable
-            keep = (y == 0) | (g == 1)
-            for name, sel, yy in (("no safe press", keep, y), ("true labels", g >= 0, g)):
-                yy = np.asarray(yy[sel], dtype=np.int64)
-                est = GPClassifier(kernel=berczi_kernel(hp["theta3"], hp["theta4"],
-                                                        theta3_bounds="fixed",
-                                                        theta4_bounds="fixed"),
-                                   mean=LogMean(*fit_log_mean(Z[sel], yy),
-                                                theta1_bounds="fixed", theta2_bounds="fixed"),
-                                   likelihood=flip_logistic(0.05, 0.05), optimizer=None,
-                                   random_state=args.seed, n_inducing=cfg.map_n_inducing
-                                   if sel.sum() > (cfg.map_n_inducing or sel.sum()) else None
-                                   ).fit(Z[sel], yy)
-                tmap = traversability_map(None, lambda Xq, e=est, s=sc: e.predict_proba(
-                    s.transform(Xq))[:, 1], rep, patches=grid)
-                report(m, name, int(sel.sum()), tmap.probability)
+            runs.append(("press dist", fixed_log_mean(fit_log_mean(Z, y)), flip_logistic(r0, r1),
+                         every, y))
+        if "oracle" in args.variants:  # reads the ground truth: a bound, not a method
+            g = np.asarray(ps.gt_untraversable, dtype=np.int64)
+            for name, sel, yy in (("no safe press", (y == 0) | (g == 1), y),
+                                  ("true labels", g >= 0, g)):
+                runs.append((name, fixed_log_mean(fit_log_mean(Z[sel], yy[sel])),
+                             flip_logistic(0.05, 0.05), sel, yy))
         if "prior_mean" in args.variants and rep == "height":
             s = np.max(gestalt_features(X) / thr, axis=1)
             th1, th2 = fit_log_mean(Z, y, sq_norm=s * s)
             runs.append(("heur mean", heuristic_log_mean(th1, th2, float(sc.scale_[0]), thr),
-                         flip_logistic(0.05, 0.05)))
-        for name, mean, lik in runs:
+                         flip_logistic(0.05, 0.05), every, y))
+        for name, mean, lik, sel, yy in runs:
+            n = int(sel.sum())
             est = GPClassifier(kernel=berczi_kernel(hp["theta3"], hp["theta4"],
                                                     theta3_bounds="fixed",
                                                     theta4_bounds="fixed"),
                                mean=mean, likelihood=lik, optimizer=None,
                                random_state=args.seed, n_inducing=cfg.map_n_inducing
-                               if len(y) > (cfg.map_n_inducing or len(y)) else None).fit(Z, y)
+                               if n > (cfg.map_n_inducing or n) else None).fit(Z[sel], yy[sel])
             tmap = traversability_map(None, lambda Xq, e=est, s=sc: e.predict_proba(
                 s.transform(Xq))[:, 1], rep, patches=grid)
-            report(m, name, len(y), tmap.probability)
+            report(m, name, n, tmap.probability)
 
+
+def fixed_log_mean(theta: tuple[float, float]):
+    """The seed-000 log mean with ``theta1, theta2`` fixed (fitted to the labels beforehand)."""
+    from terragp.gp import LogMean
+
+    return LogMean(*theta, theta1_bounds="fixed", theta2_bounds="fixed")
 
 if __name__ == "__main__":
     main()

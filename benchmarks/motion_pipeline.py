@@ -44,6 +44,7 @@ import os
 import platform
 import sys
 import time
+from unittest import mock
 
 import numpy as np
 
@@ -124,20 +125,6 @@ def _replay(clf, models, tds, t_imu, az, cut, config, timing: dict | None = None
     return wall
 
 
-class _numpy_step:
-    """Replays inside use the numpy command step (terragp.motion._jit_step switched off)."""
-
-    def __enter__(self):
-        self.old = os.environ.get("TERRAGP_JIT")
-        os.environ["TERRAGP_JIT"] = "0"
-
-    def __exit__(self, *exc):
-        if self.old is None:
-            os.environ.pop("TERRAGP_JIT", None)
-        else:
-            os.environ["TERRAGP_JIT"] = self.old
-
-
 def _ms(x) -> float:
     return round(1e3 * float(x), 3)
 
@@ -194,7 +181,7 @@ def _one_seed(args, seed: int) -> dict:
     max_dpos = 0.0
     for _ in range(args.repeats):
         if args.compare_step and compiled:
-            with _numpy_step():
+            with mock.patch.dict(os.environ, {"TERRAGP_JIT": "0"}):  # the numpy step
                 _replay(clf, models, tds, t_imu, az, cut, config, np_run)
         if exact_models is not None:
             _replay(clf_exact, exact_models, tds, t_imu, az, cut, config, ex)

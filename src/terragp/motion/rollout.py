@@ -528,12 +528,11 @@ def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: floa
     """
     c = _compiled(model)
     f = c.single
-    if f is not None:
-        jp = _jit_step.params_for(f)  # the compiled step (the [fast] extra), where it applies
-        if jp is not None:
-            out = _jit_step.step(mean, cov, cmd, dt, jp, _JIT_WEIGHTS)
-            if out is not None:
-                return out
+    jp = _jit_params(c)  # the compiled step (the [fast] extra), where it applies
+    if jp is not None:
+        out = _jit_step.step(mean, cov, cmd, dt, jp, _JIT_WEIGHTS)
+        if out is not None:
+            return out
     A = (_N_AUG + _LAM) * cov
     S = small_cholesky(A)  # eq. (3.164), the state block
     if S is None:
@@ -579,13 +578,17 @@ def ukf_step_single(mean: np.ndarray, cov: np.ndarray, cmd: np.ndarray, dt: floa
     return mu, P, mu_all[0], np.array([v_var, w_var])
 
 
+def _jit_params(c: CompiledVelocity) -> _jit_step.JitParams | None:
+    """The compiled step's arrays of a compiled model, or None where the numpy step runs."""
+    return _jit_step.params_for(c.single) if c.single is not None else None
+
+
 def warm_step(models: Any) -> bool:
     """Compile :func:`ukf_step_single`'s numba step (or load it from numba's disk cache) now,
     for the first of ``models`` (velocity models) it applies to, so that the first command of
     a live node does not wait for it. Returns whether the compiled step will be used."""
     for model in models:
-        f = _compiled(model).single
-        jp = _jit_step.params_for(f) if f is not None else None
+        jp = _jit_params(_compiled(model))
         if jp is not None:
             _jit_step.step(np.zeros(_N_STATE), np.eye(_N_STATE), np.zeros(4), 0.1, jp,
                            _JIT_WEIGHTS)

@@ -49,6 +49,7 @@ __all__ = [
     "DEFAULT_LENGTH_SCALE_M",
     "QUESTION_FIELDS",
     "add_answers",
+    "best_per_cell",
     "can_update",
     "candidates_from_map",
     "propose_questions",
@@ -114,6 +115,15 @@ def candidates_from_map(tmap: TraversabilityMap) -> dict[str, np.ndarray]:
             "yaw_rad": tmap.headings[k], "p_untraversable": per[k, ix, iy]}
 
 
+def best_per_cell(cell: np.ndarray, score: np.ndarray, n: int) -> np.ndarray:
+    """Indices of the ``n`` best candidates, one per cell (its highest ``score``), sorted by
+    score (highest first; ties by cell index). ``cell`` (N,) int names each candidate's cell."""
+    # best heading per cell: sort by (cell, -score), keep each cell's first
+    order = np.lexsort((-score, cell))
+    first = order[np.concatenate([[True], cell[order][1:] != cell[order][:-1]])]
+    return first[np.lexsort((cell[first], -score[first]))][:n]
+
+
 def questions_from_map(tmap: TraversabilityMap, path_xy: np.ndarray, n: int = 20,
                        length_scale_m: float = DEFAULT_LENGTH_SCALE_M) -> list[dict]:
     """The ``n`` best questions of a map: one per cell (its highest-score heading), sorted by
@@ -140,11 +150,7 @@ def questions_from_map(tmap: TraversabilityMap, path_xy: np.ndarray, n: int = 20
         return []
     s = question_scores(c["x_m"], c["y_m"], c["p_untraversable"], path_xy, length_scale_m)
     c.update(s)
-    cell = c["ix"] * tmap.y_m.size + c["iy"]
-    # best heading per cell: sort by (cell, -score), keep each cell's first
-    order = np.lexsort((-c["score"], cell))
-    first = order[np.concatenate([[True], cell[order][1:] != cell[order][:-1]])]
-    best = first[np.lexsort((cell[first], -c["score"][first]))][: int(n)]
+    best = best_per_cell(c["ix"] * tmap.y_m.size + c["iy"], c["score"], int(n))
     return [{f: (int(c[f][i]) if f in ("ix", "iy", "heading_index") else float(c[f][i]))
              for f in QUESTION_FIELDS} for i in best]
 
