@@ -41,6 +41,16 @@ with the press poses that are truly safe dropped (``no safe press``), and with e
 replaced by the ground truth at its pose (``true labels``). It bounds what any label model of the
 press could gain.
 
+``footprint`` is a third representation, the robot stood on the patch (a Grizzly's geometry,
+the simulator's robot: wheelbase 1.1 m, track 0.9 m, 0.2 m wheel contacts, a 0.9 x 0.6 m belly):
+each wheel's contact height is the highest cell its contact square overlaps, the supporting
+plane the least-squares plane through the four contacts, and the features the plane's tilt, the
+largest wheel distance from it and the highest belly cell above it (:func:`footprint_features`),
+the quasi-static limits of a wheeled robot. It is learned by the robust GPC (per-feature origin
+scaling, log mean fitted to the labels) at two fixed points of the protocol's grid, ``(theta3,
+theta4) = (3, 3)`` and ``(30, 3)``; besides its map it prints the pooled out-of-fold label log
+loss over the run's own folds, the recommendation's criterion, against the run's robust GPCs'.
+
 ``fringe`` is a diagnosis, not a variant: for the three methods' own maps it prints, for the
 truly safe cells by their distance to the nearest truly untraversable cell, the share the map
 calls untraversable (p > 0.5) and their median p (where a map loses ROC AUC).
@@ -69,7 +79,10 @@ import numpy as np
 METHODS = ("gpc_height_robust", "gpc_gestalt_robust", "heuristic_gestalt")
 TURNS = {"own": [], "rev": [4], "quarter": [2, 4, 6]}  # k of 8 headings: 2 pi k / 8
 VARIANTS = ("turns", "mean", "prior_mean", "label_noise", "press_noise", "fringe", "oracle",
-            "lml_params", "committee")
+            "lml_params", "committee", "footprint")
+#: The robot of the ``footprint`` variant (the simulator's RobotModel: a Grizzly).
+GRIZZLY = {"wheelbase_m": 1.1, "track_m": 0.9, "wheel_patch_m": 0.2, "belly_length_m": 0.9,
+           "belly_width_m": 0.6}
 #: (rho0, rho1) of the label-noise variant; the first is the default robust likelihood.
 NOISE_RATES = ((0.05, 0.05), (0.15, 0.02), (0.3, 0.02), (0.45, 0.01))
 
@@ -118,6 +131,41 @@ def heuristic_log_mean(theta1: float, theta2: float, scale: float, thresholds: n
             return np.log(self.theta2 * np.maximum(s * s, self.min_sq_norm))
 
     return HeuristicLogMean(theta1, theta2, theta1_bounds="fixed", theta2_bounds="fixed")
+
+
+def footprint_features(heights: np.ndarray, cell_size_m: float = 0.25, *, wheelbase_m: float,
+                       track_m: float, wheel_patch_m: float, belly_length_m: float,
+                       belly_width_m: float) -> np.ndarray:
+    """Tilt (deg), wheel lift (m) and belly intrusion (m) of the robot standing on each
+    (N, n*n) cell-height patch (rows along the heading, rear to front; columns right to left).
+
+    A cell lies under a wheel's contact square, or under the belly, where the two overlap; the
+    contact height is the highest such cell. With 5 x 5 cells of 0.25 m and a Grizzly's wheels
+    at (+-0.55, +-0.45) m, a contact is the higher of the corner cell and its neighbour towards
+    the centreline, and the belly is the middle three columns. The plane is fitted at the
+    wheels' positions, not at the cells' centres, so on a uniform slope the tilt comes out about
+    10 % low (11.3 deg on a 12.6 deg plane); the learner sets its own limits, so a scale does
+    not matter to it.
+    """
+    from terragp.terrain.gestalt import cell_centres
+
+    H = np.asarray(heights, dtype=float)
+    n = int(round(np.sqrt(H.shape[1])))
+    u, v = cell_centres(n, cell_size_m)
+    corners = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]]) * [wheelbase_m / 2, track_m / 2]
+    reach = 0.5 * (cell_size_m + wheel_patch_m)
+    wheels = [(np.abs(u - a) < reach) & (np.abs(v - b) < reach) for a, b in corners]
+    belly = ((np.abs(u) < 0.5 * (cell_size_m + belly_length_m))
+             & (np.abs(v) < 0.5 * (cell_size_m + belly_width_m)))
+    if not all(w.any() for w in wheels):
+        raise SystemExit("the footprint does not lie on the patch: a wheel overlaps no cell")
+    contact = np.stack([H[:, w].max(axis=1) for w in wheels], axis=1)  # (N, 4)
+    A = np.column_stack([np.ones(4), corners])  # z = a + b u + c v, least squares
+    coef = contact @ np.linalg.pinv(A).T
+    lift = np.abs(contact - coef @ A.T).max(axis=1)
+    tilt = np.degrees(np.arctan(np.hypot(coef[:, 1], coef[:, 2])))
+    plane = coef[:, :1] + coef[:, 1:2] * u[belly] + coef[:, 2:3] * v[belly]
+    return np.stack([tilt, lift, (H[:, belly] - plane).max(axis=1)], axis=1)
 
 
 def main() -> None:
@@ -201,6 +249,8 @@ def main() -> None:
                 report(m, turn, len(y), tmap.probability)
         if {"prior_mean", "label_noise", "press_noise", "oracle"} & set(args.variants):
             _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report)
+        if "footprint" in args.variants:
+            _footprint(args, ps, grid, cfg, report)
     if "fringe" in args.variants:
         _fringe(per_heading, gt, cfg.map_resolution_m)
         _label_weights(Path(args.run) / "validation_predictions.npz")
@@ -213,6 +263,55 @@ def main() -> None:
             warnings.simplefilter("ignore", RuntimeWarning)  # cells with no complete heading
             worst = np.nanmax(mean, axis=0)  # the map's rule: the worst heading
         report("mean of robust GPCs", "own", len(ps), worst)
+
+
+def _footprint(args, ps, grid, cfg, report) -> None:
+    """The ``footprint`` variant: the robust GPC on :func:`footprint_features`, its map and its
+    pooled out-of-fold label log loss over the run's folds (the recommendation's criterion)."""
+    from terragp.gp import GPClassifier, RobustLogistic, berczi_kernel
+    from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON as eps
+    from terragp.terrain.classifiers import OriginScaler, fit_log_mean
+    from terragp.terrain.maps import traversability_map
+
+    cell = float(ps.config.get("patch", {}).get("cell_size_m", 0.25))
+
+    def feats(H: np.ndarray) -> np.ndarray:
+        return footprint_features(H, cell, **GRIZZLY)
+
+    def fit(F: np.ndarray, y: np.ndarray, t3: float, t4: float):
+        sc = OriginScaler(per_feature=True).fit(F)
+        Z = sc.transform(F)
+        est = GPClassifier(kernel=berczi_kernel(t3, t4, theta3_bounds="fixed",
+                                                theta4_bounds="fixed"),
+                           mean=fixed_log_mean(fit_log_mean(Z, y)),
+                           likelihood=RobustLogistic(eps), optimizer=None,
+                           random_state=args.seed, n_inducing=cfg.map_n_inducing
+                           if y.size > (cfg.map_n_inducing or y.size) else None).fit(Z, y)
+        return lambda X: est.predict_proba(sc.transform(X))[:, 1]
+
+    def label_log_loss(p: np.ndarray, y: np.ndarray) -> float:
+        q = np.clip(eps / 2 + (1 - eps) * p, 1e-12, 1 - 1e-12)
+        return float(-np.mean(y * np.log(q) + (1 - y) * np.log1p(-q)))
+
+    v = np.load(Path(args.run) / "validation_predictions.npz")
+    y, pi, fold = ps.y, v["patch_index"], v["fold"]
+    if not np.array_equal(v["y"], y[pi]):
+        raise SystemExit(f"{args.run} does not belong to this seed's patch set")
+    F = feats(ps.features("height"))
+    line = [f"{m} {label_log_loss(v[f'p_{m}'], v['y']):.4f}"
+            for m in ("gpc_height_robust", "gpc_gestalt_robust")]
+    for t3, t4 in ((3.0, 3.0), (30.0, 3.0)):
+        p = np.empty(pi.size)
+        for k in np.unique(fold):  # the run's own folds: each predicted by the other nine
+            te = fold == k
+            p[te] = fit(F[pi[~te]], y[pi[~te]], t3, t4)(F[pi[te]])
+        line.append(f"footprint {t3:g}/{t4:g} {label_log_loss(p, v['y']):.4f}")
+        predict = fit(F, y, t3, t4)
+        tmap = traversability_map(None, lambda X, f=predict: f(feats(X)), "height",
+                                  patches=grid)
+        report("gpc_footprint_rob", f"{t3:g}/{t4:g}", len(y), tmap.probability)
+    print("out-of-fold label log loss (the recommendation's criterion): " + "; ".join(line),
+          flush=True)
 
 
 def _bag_log_loss(path: Path, press_index: np.ndarray) -> None:
