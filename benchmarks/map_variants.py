@@ -51,6 +51,10 @@ scaling, log mean fitted to the labels) at two fixed points of the protocol's gr
 theta4) = (3, 3)`` and ``(30, 3)``; besides its map it prints the pooled out-of-fold label log
 loss over the run's own folds, the recommendation's criterion, against the run's robust GPCs'.
 
+``newton_cap`` refits the two robust GPCs with the library's cap of 100 Newton iterations on
+the Laplace mode and with 1000 (docs/traversability.md, the Newton warnings): whether each fit
+stopped at the cap, each map, and how far the two maps' probabilities are apart.
+
 ``fringe`` is a diagnosis, not a variant: for the three methods' own maps it prints, for the
 truly safe cells by their distance to the nearest truly untraversable cell, the share the map
 calls untraversable (p > 0.5) and their median p (where a map loses ROC AUC).
@@ -79,7 +83,9 @@ import numpy as np
 METHODS = ("gpc_height_robust", "gpc_gestalt_robust", "heuristic_gestalt")
 TURNS = {"own": [], "rev": [4], "quarter": [2, 4, 6]}  # k of 8 headings: 2 pi k / 8
 VARIANTS = ("turns", "mean", "prior_mean", "label_noise", "press_noise", "fringe", "oracle",
-            "lml_params", "committee", "footprint")
+            "lml_params", "committee", "footprint", "newton_cap")
+#: Newton iteration caps of the ``newton_cap`` variant: the library's default, and a larger one.
+NEWTON_CAPS = (100, 1000)
 #: The robot of the ``footprint`` variant (the simulator's RobotModel: a Grizzly).
 GRIZZLY = {"wheelbase_m": 1.1, "track_m": 0.9, "wheel_patch_m": 0.2, "belly_length_m": 0.9,
            "belly_width_m": 0.6}
@@ -247,7 +253,8 @@ def main() -> None:
                     per_heading[m] = tmap.probability_per_heading
                     tmaps[m] = tmap
                 report(m, turn, len(y), tmap.probability)
-        if {"prior_mean", "label_noise", "press_noise", "oracle"} & set(args.variants):
+        if {"prior_mean", "label_noise", "press_noise", "oracle", "newton_cap"} & set(
+                args.variants):
             _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report)
         if "footprint" in args.variants:
             _footprint(args, ps, grid, cfg, report)
@@ -457,6 +464,7 @@ def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
         hp = metrics[m]["hyperparameters_median"]
         every = np.ones(y.size, dtype=bool)
         runs = []  # (name, prior mean, likelihood, patches fitted, their labels)
+        caps = {}  # name: max_iter_newton (the library's default where absent)
         if "label_noise" in args.variants:
             th = fit_log_mean(Z, y)
             runs += [(f"rho {r0:g}/{r1:g}", fixed_log_mean(th), flip_logistic(r0, r1), every, y)
@@ -478,17 +486,39 @@ def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
             th1, th2 = fit_log_mean(Z, y, sq_norm=s * s)
             runs.append(("heur mean", heuristic_log_mean(th1, th2, float(sc.scale_[0]), thr),
                          flip_logistic(0.05, 0.05), every, y))
+        if "newton_cap" in args.variants:
+            th = fit_log_mean(Z, y)
+            for cap in NEWTON_CAPS:
+                runs.append((f"cap {cap}", fixed_log_mean(th), flip_logistic(0.05, 0.05), every,
+                             y))
+                caps[f"cap {cap}"] = cap
+        capped = {}
         for name, mean, lik, sel, yy in runs:
             n = int(sel.sum())
-            est = GPClassifier(kernel=berczi_kernel(hp["theta3"], hp["theta4"],
-                                                    theta3_bounds="fixed",
-                                                    theta4_bounds="fixed"),
-                               mean=mean, likelihood=lik, optimizer=None,
-                               random_state=args.seed, n_inducing=cfg.map_n_inducing
-                               if n > (cfg.map_n_inducing or n) else None).fit(Z[sel], yy[sel])
+            kw = {"max_iter_newton": caps[name]} if name in caps else {}
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                est = GPClassifier(kernel=berczi_kernel(hp["theta3"], hp["theta4"],
+                                                        theta3_bounds="fixed",
+                                                        theta4_bounds="fixed"),
+                                   mean=mean, likelihood=lik, optimizer=None,
+                                   random_state=args.seed, n_inducing=cfg.map_n_inducing
+                                   if n > (cfg.map_n_inducing or n) else None,
+                                   **kw).fit(Z[sel], yy[sel])
+            stalls = [str(w.message) for w in caught if "Newton iterations" in str(w.message)]
             tmap = traversability_map(None, lambda Xq, e=est, s=sc: e.predict_proba(
                 s.transform(Xq))[:, 1], rep, patches=grid)
             report(m, name, n, tmap.probability)
+            if name in caps:
+                capped[name] = tmap.probability_per_heading
+                print(f"  {'stopped at the cap: ' + stalls[0][:150] if stalls else 'converged'}",
+                      flush=True)
+        if len(capped) == 2:
+            d = np.abs(np.subtract(*capped.values()))
+            d = d[np.isfinite(d)]
+            print(f"  {m}: caps {NEWTON_CAPS[0]} / {NEWTON_CAPS[1]}, |p difference| over "
+                  f"{d.size} cells x headings: max {d.max():.3g}, median {np.median(d):.1e}, "
+                  f"share > 0.1 {np.mean(d > 0.1):.4f}", flush=True)
 
 
 def fixed_log_mean(theta: tuple[float, float]):
