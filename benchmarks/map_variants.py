@@ -275,7 +275,8 @@ def main() -> None:
 def _footprint(args, ps, grid, cfg, report) -> None:
     """The ``footprint`` variant: the robust GPC on :func:`footprint_features`, its map and its
     pooled out-of-fold label log loss over the run's folds (the recommendation's criterion)."""
-    from terragp.gp import GPClassifier, RobustLogistic, berczi_kernel
+    from terragp.evaluation.traversability_mapscore import recommend_method
+    from terragp.gp import RobustLogistic
     from terragp.terrain.classifiers import DEFAULT_ROBUST_EPSILON as eps
     from terragp.terrain.classifiers import OriginScaler, fit_log_mean
     from terragp.terrain.maps import traversability_map
@@ -288,37 +289,30 @@ def _footprint(args, ps, grid, cfg, report) -> None:
     def fit(F: np.ndarray, y: np.ndarray, t3: float, t4: float):
         sc = OriginScaler(per_feature=True).fit(F)
         Z = sc.transform(F)
-        est = GPClassifier(kernel=berczi_kernel(t3, t4, theta3_bounds="fixed",
-                                                theta4_bounds="fixed"),
-                           mean=fixed_log_mean(fit_log_mean(Z, y)),
-                           likelihood=RobustLogistic(eps), optimizer=None,
-                           random_state=args.seed, n_inducing=cfg.map_n_inducing
-                           if y.size > (cfg.map_n_inducing or y.size) else None).fit(Z, y)
+        est = fixed_gpc(t3, t4, fixed_log_mean(fit_log_mean(Z, y)), RobustLogistic(eps), y.size,
+                        args.seed, cfg.map_n_inducing).fit(Z, y)
         return lambda X: est.predict_proba(sc.transform(X))[:, 1]
-
-    def label_log_loss(p: np.ndarray, y: np.ndarray) -> float:
-        q = np.clip(eps / 2 + (1 - eps) * p, 1e-12, 1 - 1e-12)
-        return float(-np.mean(y * np.log(q) + (1 - y) * np.log1p(-q)))
 
     v = np.load(Path(args.run) / "validation_predictions.npz")
     y, pi, fold = ps.y, v["patch_index"], v["fold"]
     if not np.array_equal(v["y"], y[pi]):
         raise SystemExit(f"{args.run} does not belong to this seed's patch set")
     F = feats(ps.features("height"))
-    line = [f"{m} {label_log_loss(v[f'p_{m}'], v['y']):.4f}"
-            for m in ("gpc_height_robust", "gpc_gestalt_robust")]
+    oof = {m: {"y": v["y"], "p": v[f"p_{m}"]} for m in ("gpc_height_robust", "gpc_gestalt_robust")}
     for t3, t4 in ((3.0, 3.0), (30.0, 3.0)):
         p = np.empty(pi.size)
         for k in np.unique(fold):  # the run's own folds: each predicted by the other nine
             te = fold == k
             p[te] = fit(F[pi[~te]], y[pi[~te]], t3, t4)(F[pi[te]])
-        line.append(f"footprint {t3:g}/{t4:g} {label_log_loss(p, v['y']):.4f}")
+        oof[f"footprint_{t3:g}_{t4:g}_robust"] = {"y": v["y"], "p": p}
         predict = fit(F, y, t3, t4)
         tmap = traversability_map(None, lambda X, f=predict: f(feats(X)), "height",
                                   patches=grid)
         report("gpc_footprint_rob", f"{t3:g}/{t4:g}", len(y), tmap.probability)
-    print("out-of-fold label log loss (the recommendation's criterion): " + "; ".join(line),
-          flush=True)
+    best, scores = recommend_method(oof)  # the recommendation's own criterion and choice
+    print("out-of-fold label log loss (the recommendation's criterion): " + "; ".join(
+        f"{m} {sc['validation_label_log_loss']:.4f}" for m, sc in scores.items())
+        + f"; it would recommend {best}", flush=True)
 
 
 def _bag_log_loss(path: Path, press_index: np.ndarray) -> None:
@@ -449,7 +443,6 @@ def _press_noise(path: Path, method: str, y: np.ndarray, ahead_m: np.ndarray
 def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
     """Variants 3 and 4: the robust GPCs with another prior mean or label-noise model, the
     run's fold-median ``theta3, theta4``, all patches (sparse above ``cfg.map_n_inducing``)."""
-    from terragp.gp import GPClassifier, berczi_kernel
     from terragp.terrain.classifiers import OriginScaler, fit_log_mean
     from terragp.terrain.gestalt import gestalt_features
     from terragp.terrain.maps import traversability_map
@@ -498,27 +491,36 @@ def _likelihood_and_mean_variants(args, metrics, ps, grid, cfg, report) -> None:
             kw = {"max_iter_newton": caps[name]} if name in caps else {}
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                est = GPClassifier(kernel=berczi_kernel(hp["theta3"], hp["theta4"],
-                                                        theta3_bounds="fixed",
-                                                        theta4_bounds="fixed"),
-                                   mean=mean, likelihood=lik, optimizer=None,
-                                   random_state=args.seed, n_inducing=cfg.map_n_inducing
-                                   if n > (cfg.map_n_inducing or n) else None,
-                                   **kw).fit(Z[sel], yy[sel])
+                est = fixed_gpc(hp["theta3"], hp["theta4"], mean, lik, n, args.seed,
+                                cfg.map_n_inducing, **kw).fit(Z[sel], yy[sel])
             stalls = [str(w.message) for w in caught if "Newton iterations" in str(w.message)]
             tmap = traversability_map(None, lambda Xq, e=est, s=sc: e.predict_proba(
                 s.transform(Xq))[:, 1], rep, patches=grid)
             report(m, name, n, tmap.probability)
-            if name in caps:
-                capped[name] = tmap.probability_per_heading
+            if stalls or name in caps:  # every fit's Newton stop, not only the caps variant's
                 print(f"  {'stopped at the cap: ' + stalls[0][:150] if stalls else 'converged'}",
                       flush=True)
+            if name in caps:
+                capped[name] = tmap.probability_per_heading
         if len(capped) == 2:
             d = np.abs(np.subtract(*capped.values()))
             d = d[np.isfinite(d)]
             print(f"  {m}: caps {NEWTON_CAPS[0]} / {NEWTON_CAPS[1]}, |p difference| over "
                   f"{d.size} cells x headings: max {d.max():.3g}, median {np.median(d):.1e}, "
                   f"share > 0.1 {np.mean(d > 0.1):.4f}", flush=True)
+
+
+def fixed_gpc(theta3: float, theta4: float, mean, likelihood, n: int, seed: int,
+              n_inducing: int | None, **kw):
+    """The robust GPCs' prior with every hyperparameter fixed (no LML optimisation), sparse
+    with ``n_inducing`` inducing inputs above that many patches, as ``reproduce``'s map models;
+    ``kw`` goes to :class:`terragp.gp.GPClassifier`."""
+    from terragp.gp import GPClassifier, berczi_kernel
+
+    return GPClassifier(kernel=berczi_kernel(theta3, theta4, theta3_bounds="fixed",
+                                             theta4_bounds="fixed"),
+                        mean=mean, likelihood=likelihood, optimizer=None, random_state=seed,
+                        n_inducing=n_inducing if n > (n_inducing or n) else None, **kw)
 
 
 def fixed_log_mean(theta: tuple[float, float]):
